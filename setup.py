@@ -1,0 +1,55 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Setup for the servo_ident ament_python package (also pip-installable)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'servo_ident'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'bench']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+    ],
+    python_requires='>=3.10',
+    # rclpy and the message packages come from the ROS install (colcon) or from the
+    # Jazzy wheels named in requirements-ros.txt (pip); they are not pinned here.
+    install_requires=[
+        'setuptools',
+        'numpy>=1.24',
+        'scipy>=1.10',
+        'control>=0.10',
+        'matplotlib>=3.7',
+        'rosbags>=0.10',
+        'tqdm>=4.60',
+    ],
+    zip_safe=True,
+    maintainer='servo_ident developers',
+    maintainer_email='servo_ident@example.com',
+    description='On-line ARX identification and MIAC of an electro-hydraulic servo drive.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'servo-ident = servo_ident.cli:main',
+        ],
+    },
+)
