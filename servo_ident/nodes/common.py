@@ -1,0 +1,209 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+What the servo_ident nodes share: QoS profiles, parameter specs, stamps, diagnostics, main().
+
+Nodes are thin adapters (design.md): they declare parameters from :class:`ParamSpec` lists,
+validate them in an on-set callback that returns a reason, convert messages at the boundary
+and delegate every computation to the ROS-free algorithm packages.
+"""
+
+from dataclasses import dataclass
+import math
+import sys
+from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+
+#: Sample streams (u, y, command): reliable, so no sample is silently lost, small queue.
+SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                        reliability=ReliabilityPolicy.RELIABLE)
+#: Monitoring outputs (theta, lambda, error, gains): reliable too, so `ros2 topic echo`
+#: (reliable by default) and reliable subscribers both match.
+MONITOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE)
+#: High-rate, loss-tolerant streams (pressures): the standard sensor-data profile.
+SENSOR_QOS = qos_profile_sensor_data
+#: Diagnostics, as diagnostic_updater publishes them.
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE)
+
+Check = Callable[[Any], Optional[str]]
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """
+    One declared parameter: default, description, range or choices, extra check.
+
+    ``low``/``high`` become a ``FloatingPointRange`` or ``IntegerRange`` (inclusive, enforced
+    by rclpy and shown by ``ros2 param describe``); ``choices`` and ``check`` are enforced in
+    the on-set callback, ``check(value)`` returning a reason string to refuse or None.
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: Optional[float] = None
+    high: Optional[float] = None
+    choices: Optional[Sequence[str]] = None
+    check: Optional[Check] = None
+    read_only: bool = False
+
+    def descriptor(self) -> ParameterDescriptor:
+        """Return the ParameterDescriptor that documents this parameter."""
+        text = self.description
+        if self.choices:
+            text += ' One of: ' + ', '.join(self.choices) + '.'
+        desc = ParameterDescriptor(name=self.name, description=text, read_only=self.read_only)
+        if self.low is not None and self.high is not None:
+            if isinstance(self.default, bool):
+                pass
+            elif isinstance(self.default, int):
+                desc.integer_range = [IntegerRange(from_value=int(self.low),
+                                                   to_value=int(self.high), step=1)]
+            elif isinstance(self.default, float):
+                desc.floating_point_range = [FloatingPointRange(
+                    from_value=float(self.low), to_value=float(self.high), step=0.0)]
+        return desc
+
+    def refuse(self, value: Any) -> Optional[str]:
+        """Return why ``value`` is refused, or None when it is acceptable."""
+        if isinstance(value, float) and not math.isfinite(value):
+            return f'{self.name} must be finite, got {value}'
+        if self.choices is not None and value not in self.choices:
+            return f'{self.name} must be one of {", ".join(self.choices)}, got {value!r}'
+        if self.check is not None:
+            reason = self.check(value)
+            if reason:
+                return f'{self.name}: {reason}'
+        return None
+
+
+def declare(node: Node, specs: Iterable[ParamSpec]) -> None:
+    """Declare every spec on ``node`` (overrides from YAML / ``cli_args`` apply)."""
+    for spec in specs:
+        node.declare_parameter(spec.name, spec.default, spec.descriptor())
+
+
+def on_set_validator(specs: Iterable[ParamSpec],
+                     cross_check: Optional[Callable[[Mapping[str, Any]], Optional[str]]] = None
+                     ) -> Callable[[Sequence[Parameter]], SetParametersResult]:
+    """
+    Build an on-set callback that checks each parameter and, optionally, the combination.
+
+    ``cross_check`` receives the proposed values of the parameters being set (name -> value)
+    and returns a reason to refuse the whole change, or None.
+    """
+    by_name = {s.name: s for s in specs}
+
+    def validate(params: Sequence[Parameter]) -> SetParametersResult:
+        proposed = {}
+        for p in params:
+            spec = by_name.get(p.name)
+            if spec is not None:
+                reason = spec.refuse(p.value)
+                if reason:
+                    return SetParametersResult(successful=False, reason=reason)
+            proposed[p.name] = p.value
+        if cross_check is not None:
+            reason = cross_check(proposed)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    return validate
+
+
+def values(node: Node, specs: Iterable[ParamSpec]) -> dict:
+    """Return the current value of every spec'd parameter, by name."""
+    return {s.name: node.get_parameter(s.name).value for s in specs}
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """Return a ``builtin_interfaces/Time`` as integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    """Return integer nanoseconds as a ``builtin_interfaces/Time``."""
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def diagnostic_status(name: str, hardware_id: str, level: int, message: str,
+                      fields: Mapping[str, Any]) -> DiagnosticStatus:
+    """Return a DiagnosticStatus whose key/values are ``fields`` formatted as text."""
+    def text(v: Any) -> str:
+        return f'{v:.6g}' if isinstance(v, float) else str(v)
+    return DiagnosticStatus(level=bytes([level]), name=name, message=message,
+                            hardware_id=hardware_id,
+                            values=[KeyValue(key=k, value=text(v)) for k, v in fields.items()])
+
+
+def finite(*xs: float) -> bool:
+    """Return True when every value is a finite number."""
+    return all(math.isfinite(x) for x in xs)
+
+
+def run(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None,
+        prog: Optional[str] = None) -> int:
+    """
+    Init rclpy, build the node, spin until shutdown; a bad parameter is one line, exit 2.
+
+    This is the demos' init / spin / shutdown pattern with the start-up errors a user can
+    cause (a parameter out of range, of the wrong type or refused by the node's checks)
+    turned into ``<prog>: error: <reason>`` on stderr and a non-zero exit, no traceback.
+    """
+    prog = prog or getattr(node_class, 'executable', None) or node_class.__name__
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = node_class()
+        except (ParameterException, ValueError, TypeError) as exc:
+            print(f'{prog}: error: {one_line(exc)}', file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            executor.shutdown()
+        return 0
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+def one_line(exc: BaseException) -> str:
+    """Return an exception's message on one line."""
+    return ' '.join(str(exc).split()) or type(exc).__name__

@@ -1,0 +1,95 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+In-process ROS 2 test harness: one Context per test, one executor, bounded spinning.
+
+``ROS_AUTOMATIC_DISCOVERY_RANGE=OFF`` is set before init, which keeps the nodes of one
+context talking to each other over real DDS while cutting them off from every other process
+on the machine (style.md). Teardown order: executor, nodes, context.
+"""
+
+import itertools
+import os
+import time
+from typing import Callable, List, Optional
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+_domains = itertools.count((os.getpid() * 7) % 100 + 1)
+
+
+class RosHarness:
+    """A context, an executor and the nodes under test; use as a context manager."""
+
+    def __init__(self, domain_id: Optional[int] = None) -> None:
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'OFF'
+        self.context = Context()
+        rclpy.init(context=self.context,
+                   domain_id=domain_id if domain_id is not None else next(_domains) % 200 + 1)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes: List[Node] = []
+
+    def add(self, node_class: Callable[..., Node], **kwargs) -> Node:
+        """Construct ``node_class(context=..., **kwargs)`` and add it to the executor."""
+        node = node_class(context=self.context, **kwargs)
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def probe(self, name: str = 'probe') -> Node:
+        """Return a plain node on the same context, for test publishers and subscribers."""
+        node = Node(name, context=self.context)
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def spin_for(self, seconds: float) -> None:
+        """Spin the executor for a wall-clock duration."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.005)
+
+    def spin_until(self, predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
+        """Spin until ``predicate()`` is true or ``timeout`` wall seconds pass; return it."""
+        end = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > end:
+                return False
+            self.executor.spin_once(timeout_sec=0.005)
+        return True
+
+    def wait_for_subscribers(self, publisher, count: int = 1, timeout: float = 10.0) -> bool:
+        """Spin until ``publisher`` has matched ``count`` subscriptions (discovery done)."""
+        return self.spin_until(lambda: publisher.get_subscription_count() >= count, timeout)
+
+    def close(self) -> None:
+        """Shut the executor, then every node, then the context down."""
+        self.executor.shutdown()
+        for node in reversed(self.nodes):
+            close = getattr(node, 'close', None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        self.nodes.clear()
+        self.context.try_shutdown()
+
+    def __enter__(self) -> 'RosHarness':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
