@@ -20,7 +20,7 @@ from ament_flake8.main import main_with_errors
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-CHECKED = [str(ROOT / p) for p in ('servo_ident', 'test', 'bench', 'setup.py')
+CHECKED = [str(ROOT / p) for p in ('servo_ident', 'test', 'bench', 'scripts', 'setup.py')
            if (ROOT / p).exists()]
 
 
