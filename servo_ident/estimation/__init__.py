@@ -13,3 +13,14 @@
 # limitations under the License.
 
 """ARX regressor, recursive estimators and model validation (no ROS imports)."""
+
+from servo_ident.estimation.base import Estimator, Update
+from servo_ident.estimation.batch import BatchResult, run_batch
+from servo_ident.estimation.methods import make_estimator, method_options, METHODS
+from servo_ident.estimation.regressor import ArxHistory, ArxStructure, regression_matrix
+from servo_ident.estimation.rls import RLS
+
+__all__ = [
+    'ArxHistory', 'ArxStructure', 'BatchResult', 'Estimator', 'make_estimator', 'METHODS',
+    'method_options', 'regression_matrix', 'RLS', 'run_batch', 'Update',
+]
