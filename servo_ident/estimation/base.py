@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The common step API of the recursive ARX estimators (estimators.md section 6).
+"""
+The common step API of the recursive ARX estimators (estimators.md section 6).
 
 :class:`Estimator` owns everything that is the same for all methods: the ARX history
 (section 1), the a-priori error, rejection of non-finite samples, freeze, reset, the trace
@@ -55,7 +56,8 @@ class Update(NamedTuple):
 def check_float(name: str, value, *, low: Optional[float] = None,
                 high: Optional[float] = None, low_open: bool = True,
                 high_open: bool = False) -> float:
-    """Return ``value`` as a finite float inside the given interval, else raise ValueError.
+    """
+    Return ``value`` as a finite float inside the given interval, else raise ValueError.
 
     The message names the interval, e.g. ``lam must be in (0, 1], got 1.5``.
     """
@@ -117,7 +119,8 @@ def _plain(value):
 
 
 class Estimator:
-    """Recursive estimator of ARX parameters with a filterpy-like step API.
+    """
+    Recursive estimator of ARX parameters with a filterpy-like step API.
 
     Subclasses: ``RLS``, ``WRLS``, ``AWRLS``, ``KalmanRW``, ``NormalisedGradient``,
     ``WindowLS``. Build them with :func:`servo_ident.estimation.make_estimator`.
@@ -266,7 +269,8 @@ class Estimator:
         self._frozen = False
 
     def reset(self) -> None:
-        """Return to ``theta0``, ``P0`` and the initial forgetting state.
+        """
+        Return to ``theta0``, ``P0`` and the initial forgetting state.
 
         Clears the history and zeroes the counters; :attr:`frozen` is left as it is.
         """
@@ -298,7 +302,8 @@ class Estimator:
         return float(np.dot(z, self._theta))
 
     def update(self, u, y) -> Optional[Update]:
-        """Feed the sample pair ``(u_t, y_t)``; return an :class:`Update` or None.
+        """
+        Feed the sample pair ``(u_t, y_t)``; return an :class:`Update` or None.
 
         None while the history fills (``t < first_update``) or when the sample is rejected.
         """
@@ -308,7 +313,8 @@ class Estimator:
         return Update(r[0], self._theta.copy(), r[1], r[2])
 
     def step(self, z, y) -> Optional[Tuple[float, float]]:
-        """Update with an explicit regressor ``z`` (no history); return ``(lam, error)``.
+        """
+        Update with an explicit regressor ``z`` (no history); return ``(lam, error)``.
 
         Returns None when the pair is rejected (non-finite, or an update that would be
         non-finite), which is counted in :attr:`n_rejected`.
@@ -364,7 +370,8 @@ class Estimator:
 
     def _commit(self, s: float, c: Optional[float], lam: float = 1.0,
                 q=None) -> bool:
-        """Form ``theta + s g`` and ``(P - c g g') / lam + Q``, check, and commit.
+        """
+        Form ``theta + s g`` and ``(P - c g g') / lam + Q``, check, and commit.
 
         ``g`` must already hold ``P z``. ``c = None`` keeps ``P``. Returns False (state
         untouched) when the candidate is not finite.
@@ -431,7 +438,8 @@ class Estimator:
         }
 
     def load_state(self, state: dict) -> None:
-        """Restore a :meth:`state_dict`; the options stay this estimator's own.
+        """
+        Restore a :meth:`state_dict`; the options stay this estimator's own.
 
         Raises ValueError (with the reason, state untouched) on a method or structure
         mismatch or a malformed dict. Use :meth:`from_state` to rebuild with saved options.

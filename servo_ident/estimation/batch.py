@@ -24,7 +24,8 @@ from servo_ident.estimation.base import Estimator
 
 @dataclass(frozen=True)
 class BatchResult:
-    """One row per :class:`~servo_ident.estimation.base.Update` of a :func:`run_batch` call.
+    """
+    One row per :class:`~servo_ident.estimation.base.Update` of a :func:`run_batch` call.
 
     Attributes
     ----------
@@ -50,7 +51,8 @@ class BatchResult:
 
 def run_batch(est: Estimator, u, y, progress: Optional[Callable[[int], None]] = None,
               progress_every: int = 4096) -> BatchResult:
-    """Feed the records ``u``, ``y`` to ``est`` sample by sample; return the updates.
+    """
+    Feed the records ``u``, ``y`` to ``est`` sample by sample; return the updates.
 
     Equivalent to calling ``est.update(u[i], y[i])`` for every ``i`` and stacking the
     returned updates, without building the per-sample objects. The estimator keeps its

@@ -44,7 +44,8 @@ def _estimator_class(method: str) -> Type[Estimator]:
 
 def make_estimator(method: str, structure: ArxStructure, *, p0=1e6, theta0=None,
                    trace_max=None, **options) -> Estimator:
-    """Return a new estimator of ``method`` for ``structure``.
+    """
+    Return a new estimator of ``method`` for ``structure``.
 
     Parameters
     ----------

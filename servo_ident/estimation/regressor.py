@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""ARX model structure and regressor (estimators.md section 1).
+"""
+ARX model structure and regressor (estimators.md section 1).
 
 The model is::
 
@@ -42,7 +43,8 @@ def _count(name: str, value, low: int) -> int:
 
 @dataclass(frozen=True)
 class ArxStructure:
-    """Orders and delay of an ARX model (estimators.md section 1).
+    """
+    Orders and delay of an ARX model (estimators.md section 1).
 
     Parameters
     ----------
@@ -92,7 +94,8 @@ class ArxStructure:
 
 
 class ArxHistory:
-    """Recursive ARX regressor: the sample history of section 1 kept as the next ``z``.
+    """
+    Recursive ARX regressor: the sample history of section 1 kept as the next ``z``.
 
     ``push(u_t, y_t)`` appends one sample pair; afterwards :attr:`z` holds the regressor
     ``z_{t+1}`` of the next target. The buffer is updated in place with one shift per sample,
@@ -151,7 +154,8 @@ class ArxHistory:
         return {'count': self.count, 'z': self.z.tolist(), 'pending': list(self._pending)}
 
     def parse_state(self, state) -> tuple:
-        """Validate a :meth:`state_dict` and return it as ``(count, z, pending)``.
+        """
+        Validate a :meth:`state_dict` and return it as ``(count, z, pending)``.
 
         Raises ValueError with the reason if it does not fit this structure.
         """
@@ -181,7 +185,8 @@ class ArxHistory:
 
 
 def regression_matrix(structure: ArxStructure, u, y) -> Tuple[np.ndarray, np.ndarray]:
-    """Return the stacked regressors and targets of a record (section 1), vectorised.
+    """
+    Return the stacked regressors and targets of a record (section 1), vectorised.
 
     Parameters
     ----------

@@ -23,7 +23,8 @@ from servo_ident.estimation.regressor import ArxStructure
 
 
 class RLS(Estimator):
-    r"""Recursive least squares with constant forgetting, section 2.
+    r"""
+    Recursive least squares with constant forgetting, section 2.
 
     Per sample, with ``g = P z`` and ``xi = z' g``:
 
