@@ -1,0 +1,79 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The paper's RLS with a time-varying forgetting factor, WRLS (estimators.md section 3)."""
+
+import math
+
+from servo_ident.estimation.base import check_float
+from servo_ident.estimation.regressor import ArxStructure
+from servo_ident.estimation.rls import RLS
+
+
+class WRLS(RLS):
+    """
+    RLS whose factor rises towards 1, section 3.
+
+    Before each update ``lambda_t = lam0 * lambda_{t-1} + (1 - lam0)``, starting from
+    ``lambda_0 = lam_init``, so the first update already uses ``lambda_1`` and
+    ``lambda_t = 1 - lam0^t (1 - lam_init)``. Then the section-2 step runs with
+    ``lambda_t``. This forgets the poor initial estimate quickly and then becomes RLS with
+    ``lambda = 1``: it does not track late changes. ``lam0 = lam_init = 1`` is exactly RLS
+    with ``lambda = 1``.
+
+    Parameters
+    ----------
+    structure : ArxStructure
+        Model orders and delay.
+    lam0 : float
+        Rate in (0, 1] at which ``lambda_t`` approaches 1 (default 0.99).
+    lam_init : float
+        Initial factor ``lambda_0`` in (0, 1] (default 0.95).
+    p0, theta0, trace_max
+        See :class:`~servo_ident.estimation.base.Estimator`.
+
+    """
+
+    method = 'wrls'
+    _option_names = ('lam0', 'lam_init')
+
+    def __init__(self, structure: ArxStructure, *, lam0: float = 0.99, lam_init: float = 0.95,
+                 p0=1e6, theta0=None, trace_max=None):
+        self._lam0 = check_float('lam0', lam0, low=0.0, high=1.0)
+        self._lam_init = check_float('lam_init', lam_init, low=0.0, high=1.0)
+        super().__init__(structure, lam=self._lam_init, p0=p0, theta0=theta0,
+                         trace_max=trace_max)
+
+    def _init_method_state(self) -> None:
+        self._lam = self._lam_init
+
+    def _next_lam(self) -> float:
+        return self._lam0 * self._lam + (1.0 - self._lam0)
+
+    def _lam_used(self, lam: float) -> None:
+        self._lam = lam
+
+    def _method_state(self) -> dict:
+        return {'lam': self._lam}
+
+    def _parse_method_state(self, state: dict):
+        if not isinstance(state, dict) or set(state) != {'lam'}:
+            raise ValueError(f'WRLS state must be {{"lam": float}}, got {state!r}')
+        lam = state['lam']
+        if not (isinstance(lam, float) and math.isfinite(lam) and 0.0 < lam <= 1.0):
+            raise ValueError(f'WRLS lam must be a float in (0, 1], got {lam!r}')
+        return lam
+
+    def _load_method_state(self, parsed) -> None:
+        self._lam = parsed
