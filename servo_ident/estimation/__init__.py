@@ -14,13 +14,19 @@
 
 """ARX regressor, recursive estimators and model validation (no ROS imports)."""
 
+from servo_ident.estimation.adf import AWRLS
 from servo_ident.estimation.base import Estimator, Update
 from servo_ident.estimation.batch import BatchResult, run_batch
+from servo_ident.estimation.kalman import KalmanRW
 from servo_ident.estimation.methods import make_estimator, method_options, METHODS
+from servo_ident.estimation.ngrad import NormalisedGradient
 from servo_ident.estimation.regressor import ArxHistory, ArxStructure, regression_matrix
 from servo_ident.estimation.rls import RLS
+from servo_ident.estimation.window import WindowLS
+from servo_ident.estimation.wrls import WRLS
 
 __all__ = [
-    'ArxHistory', 'ArxStructure', 'BatchResult', 'Estimator', 'make_estimator', 'METHODS',
-    'method_options', 'regression_matrix', 'RLS', 'run_batch', 'Update',
+    'ArxHistory', 'ArxStructure', 'AWRLS', 'BatchResult', 'Estimator', 'KalmanRW',
+    'make_estimator', 'method_options', 'METHODS', 'NormalisedGradient', 'regression_matrix',
+    'RLS', 'run_batch', 'Update', 'WindowLS', 'WRLS',
 ]

@@ -429,7 +429,7 @@ class Estimator:
             'structure': self.structure.as_dict(),
             'options': self.options(),
             'theta': self._theta.tolist(),
-            'P': self._P.tolist(),
+            'P': self.P.tolist(),
             'method_state': self._method_state(),
             'history': self._hist.state_dict(),
             'counters': {'k': self._k, 'n_updates': self._n_updates,

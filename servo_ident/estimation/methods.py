@@ -17,14 +17,20 @@
 import inspect
 from typing import Dict, Type
 
+from servo_ident.estimation.adf import AWRLS
 from servo_ident.estimation.base import Estimator
+from servo_ident.estimation.kalman import KalmanRW
+from servo_ident.estimation.ngrad import NormalisedGradient
 from servo_ident.estimation.regressor import ArxStructure
 from servo_ident.estimation.rls import RLS
+from servo_ident.estimation.window import WindowLS
+from servo_ident.estimation.wrls import WRLS
 
 METHODS = ('rls', 'wrls', 'awrls', 'kalman', 'ngrad', 'window')
 """Method names accepted by :func:`make_estimator`, in documentation order."""
 
-_CLASSES: Dict[str, Type[Estimator]] = {cls.method: cls for cls in (RLS,)}
+_CLASSES: Dict[str, Type[Estimator]] = {cls.method: cls for cls in (
+    RLS, WRLS, AWRLS, KalmanRW, NormalisedGradient, WindowLS)}
 
 
 def method_options(method: str) -> Dict[str, object]:
@@ -37,8 +43,6 @@ def method_options(method: str) -> Dict[str, object]:
 def _estimator_class(method: str) -> Type[Estimator]:
     if method not in METHODS:
         raise ValueError(f'unknown method {method!r} (choose from {", ".join(METHODS)})')
-    if method not in _CLASSES:
-        raise ValueError(f'method {method!r} is not implemented yet')
     return _CLASSES[method]
 
 
