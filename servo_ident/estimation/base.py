@@ -147,11 +147,16 @@ class Estimator:
     Notes
     -----
     :meth:`update` feeds one sample pair and returns an :class:`Update` (or None while the
-    history fills or when the sample is rejected). A sample with a non-finite ``u`` or ``y``,
-    or one whose update would make ``theta`` or ``P`` non-finite, is rejected: counted in
-    :attr:`n_rejected`, with state, history and sample index untouched (it is not part of the
-    sample sequence). :attr:`n_updates` counts the updates that adapted the estimate (not the
-    frozen ones).
+    history fills or when the sample is rejected). Two kinds of rejection, both counted in
+    :attr:`n_rejected`, both leaving ``theta``, ``P`` and the forgetting state untouched:
+
+    - a non-finite ``u`` or ``y``: history and sample index are untouched too (the sample is
+      not part of the sequence);
+    - a finite pair whose update would make ``theta`` or ``P`` non-finite (overflow): the
+      pair still enters the history and gets its index, so the offending values leave the
+      regressor again after ``first_update`` samples.
+
+    :attr:`n_updates` counts the updates that adapted the estimate (not the frozen ones).
 
     """
 
@@ -341,11 +346,13 @@ class Estimator:
             self._k += 1
             return None
         r = self._step(hist.z, y)
-        if r is None:
-            return None
+        # A finite pair stays part of the sequence even when its update is rejected, so a
+        # huge-but-finite sample leaves the history again instead of blocking every update.
         hist.push(u, y)
         k = self._k
         self._k = k + 1
+        if r is None:
+            return None
         return k, r[0], r[1]
 
     def _step(self, z, y):
