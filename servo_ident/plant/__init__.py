@@ -12,4 +12,34 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Valve-controlled cylinder physics, sensors and integrator (no ROS imports)."""
+
+"""
+Valve-controlled cylinder physics, sensors and integrator (no ROS imports).
+
+The simulated test stand of plant.md: a 4/3 proportional valve (second- or first-order
+spool, optional overlap), four turbulent metering edges, two compressible chambers with dead
+volumes, leakage and a cavitation floor, a piston with mass, Stribeck and viscous friction,
+load force and end stops, and an optional regulated supply; sampled through a D/A, noisy
+16-bit transducers and RK4 substeps.
+
+Modules, one concept each: ``params`` (the validated parameter set), ``layout`` (state and
+parameter indices), ``valve``, ``orifice``, ``chambers``, ``friction``, ``endstops``,
+``supply`` (the equations), ``dynamics`` (the assembled right-hand side), ``integrator``
+(RK4 per sample), ``jit`` (plain Python and numba from one source), ``sensors`` (D/A, A/D,
+transducers), ``stand`` (the sampled interface), ``linearise`` (small-signal model).
+"""
+
+from servo_ident.plant.dynamics import dynamics, equilibrium_pressure, initial_state
+from servo_ident.plant.integrator import rk4_run, rk4_run_fast, rk4_sample, rk4_sample_fast
+from servo_ident.plant.jit import HAVE_NUMBA
+from servo_ident.plant.linearise import jacobian, linearise, LinearModel, operating_point
+from servo_ident.plant.params import describe, PlantParams
+from servo_ident.plant.sensors import dac_output, quantise, Transducer
+from servo_ident.plant.stand import Measurement, TestStand
+
+__all__ = [
+    'HAVE_NUMBA', 'LinearModel', 'Measurement', 'PlantParams', 'TestStand', 'Transducer',
+    'dac_output', 'describe', 'dynamics', 'equilibrium_pressure', 'initial_state', 'jacobian',
+    'linearise', 'operating_point', 'quantise', 'rk4_run', 'rk4_run_fast', 'rk4_sample',
+    'rk4_sample_fast',
+]
