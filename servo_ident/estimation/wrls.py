@@ -14,8 +14,6 @@
 
 """The paper's RLS with a time-varying forgetting factor, WRLS (estimators.md section 3)."""
 
-import math
-
 from servo_ident.estimation.base import check_float
 from servo_ident.estimation.regressor import ArxStructure
 from servo_ident.estimation.rls import RLS
@@ -31,6 +29,11 @@ class WRLS(RLS):
     ``lambda_t``. This forgets the poor initial estimate quickly and then becomes RLS with
     ``lambda = 1``: it does not track late changes. ``lam0 = lam_init = 1`` is exactly RLS
     with ``lambda = 1``.
+
+    The recursion is carried in the deficit ``delta_t = 1 - lambda_t = lam0 delta_{t-1}``
+    (the same recursion, rearranged): iterating ``lam0 lambda + (1 - lam0)`` in floating
+    point stalls a few ulps below 1, while the deficit decays to exactly 0, so the estimator
+    does become RLS with ``lambda = 1``.
 
     Parameters
     ----------
@@ -56,24 +59,28 @@ class WRLS(RLS):
                          trace_max=trace_max)
 
     def _init_method_state(self) -> None:
-        self._lam = self._lam_init
+        self._deficit = 1.0 - self._lam_init
+
+    def _current_lam(self) -> float:
+        return 1.0 - self._deficit
 
     def _next_lam(self) -> float:
-        return self._lam0 * self._lam + (1.0 - self._lam0)
+        return 1.0 - self._lam0 * self._deficit
 
     def _lam_used(self, lam: float) -> None:
-        self._lam = lam
+        self._deficit *= self._lam0
 
     def _method_state(self) -> dict:
-        return {'lam': self._lam}
+        return {'deficit': self._deficit}
 
     def _parse_method_state(self, state: dict):
-        if not isinstance(state, dict) or set(state) != {'lam'}:
-            raise ValueError(f'WRLS state must be {{"lam": float}}, got {state!r}')
-        lam = state['lam']
-        if not (isinstance(lam, float) and math.isfinite(lam) and 0.0 < lam <= 1.0):
-            raise ValueError(f'WRLS lam must be a float in (0, 1], got {lam!r}')
-        return lam
+        if not isinstance(state, dict) or set(state) != {'deficit'}:
+            raise ValueError(f'WRLS state must be {{"deficit": float}}, got {state!r}')
+        deficit = state['deficit']
+        if not (isinstance(deficit, float) and 0.0 <= deficit < 1.0):
+            raise ValueError(f'WRLS deficit (1 - lambda) must be a float in [0, 1), '
+                             f'got {deficit!r}')
+        return deficit
 
     def _load_method_state(self, parsed) -> None:
-        self._lam = parsed
+        self._deficit = parsed
