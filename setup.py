@@ -50,6 +50,7 @@ setup(
     entry_points={
         'console_scripts': [
             'servo-ident = servo_ident.cli:main',
+            'identifier = servo_ident.nodes.identifier:main',
         ],
     },
 )
