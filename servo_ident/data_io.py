@@ -1,0 +1,380 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Load recorded (u, y) sample records for offline identification.
+
+Two sources are read:
+
+* a CSV file with a header row (comma separated, UTF-8); ``u`` and ``y`` name two columns;
+* a rosbag2 recording (a bag directory with ``metadata.yaml``, or one ``.mcap`` / sqlite3
+  ``.db3`` storage file), read with the ``rosbags`` library; ``u`` and ``y`` are
+  ``TOPIC[:FIELD]`` specifications such as ``/servo/applied_command:position[0]`` or
+  ``/servo/command:data``.
+
+Sample index convention: sample ``i`` of a record is its ``i``-th sample in the source (the
+``i``-th data row of the CSV file counted from 0, or the ``i``-th (u, y) pair of the bag), so the
+index is the position in the arrays. Every bad input raises ``ValueError`` with a one-line reason.
+"""
+
+import csv
+from dataclasses import dataclass, field
+import math
+from pathlib import Path
+import re
+from typing import Any
+
+import numpy as np
+
+BAG_SUFFIXES = ('.mcap', '.db3')
+"""File suffixes read as rosbag2 storage files; every other file is read as CSV."""
+
+DEFAULT_FIELDS = {
+    'sensor_msgs/msg/JointState': 'position[0]',
+}
+"""Field used when a bag specification names only the topic (besides ``data`` fields)."""
+
+GAP_FACTOR = 1.5
+"""A stamp step larger than this multiple of the median step starts a new segment."""
+
+_FIELD_PART = re.compile(r'^([A-Za-z_][A-Za-z0-9_]*)(?:\[(-?\d+)\])?$')
+
+
+@dataclass(frozen=True)
+class SampleRecord:
+    """
+    Paired input/output samples ready for identification.
+
+    Attributes
+    ----------
+    u, y : numpy.ndarray
+        Input and output samples (float64, same length, all finite).
+    source : str
+        Where the samples came from (path, and topics for a bag).
+    u_name, y_name : str
+        Column names or ``TOPIC:FIELD`` specifications.
+    offset : int
+        Sample index (in the source) of ``u[0]``; non-zero after :meth:`select`.
+    stamps : numpy.ndarray or None
+        Sample instants in seconds (bags with stamped messages), else None.
+    segments : tuple of int
+        Positions in ``u``/``y`` where a contiguous stretch of samples starts (always
+        starting with 0). A new segment begins after a gap in the stamps (a lost sample);
+        identification restarts the regressor history there.
+    n_unmatched : int
+        Bag messages of the u or y topic that found no partner and were dropped.
+
+    """
+
+    u: np.ndarray
+    y: np.ndarray
+    source: str
+    u_name: str
+    y_name: str
+    offset: int = 0
+    stamps: Any = None
+    segments: tuple = (0,)
+    n_unmatched: int = 0
+    notes: tuple = field(default=())
+
+    def __len__(self) -> int:
+        """Return the number of samples."""
+        return int(self.u.size)
+
+    def select(self, start: int | None = None, stop: int | None = None) -> 'SampleRecord':
+        """
+        Return the samples with source index in ``[start, stop)``.
+
+        ``start``/``stop`` are sample indices of the source (not relative to this record's
+        offset); None means the first / one past the last sample. Raise ValueError for an
+        empty or inverted range or a range outside the record.
+        """
+        first, end = self.offset, self.offset + len(self)
+        lo = first if start is None else int(start)
+        hi = end if stop is None else int(stop)
+        if lo < first or lo >= end:
+            raise ValueError(f'--start {lo} is outside the samples {first}..{end - 1} '
+                             f'of {self.source}')
+        if hi <= lo:
+            raise ValueError(f'--stop {hi} must be greater than --start {lo}')
+        if hi > end:
+            raise ValueError(f'--stop {hi} is beyond the end of {self.source} '
+                             f'({end} samples)')
+        a, b = lo - self.offset, hi - self.offset
+        segments = tuple(sorted({0} | {s - a for s in self.segments if a < s < b}))
+        return SampleRecord(
+            u=self.u[a:b], y=self.y[a:b], source=self.source, u_name=self.u_name,
+            y_name=self.y_name, offset=lo,
+            stamps=None if self.stamps is None else self.stamps[a:b],
+            segments=segments, n_unmatched=self.n_unmatched, notes=self.notes)
+
+
+def load_samples(path: str | Path, u: str, y: str) -> SampleRecord:
+    """
+    Load a CSV file or a rosbag2 recording, chosen by what ``path`` is.
+
+    A directory, or a file ending in ``.mcap`` or ``.db3``, is read as a rosbag2 recording
+    (:func:`load_bag`); any other file as CSV (:func:`load_csv`).
+    """
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f'no such file or directory: {str(p)!r}')
+    if p.is_dir() or p.suffix.lower() in BAG_SUFFIXES:
+        return load_bag(p, u, y)
+    return load_csv(p, u, y)
+
+
+def load_csv(path: str | Path, u: str, y: str) -> SampleRecord:
+    """
+    Read the columns ``u`` and ``y`` of a CSV file with a header row.
+
+    Every data row must have as many cells as the header and a finite number in both
+    columns; an empty cell, a non-numeric cell, NaN or inf is reported with its line number
+    (NaN rows are refused rather than silently skipped, so sample indices stay those of the
+    file). Other columns are not parsed.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f'no such file: {str(p)!r}')
+    if not p.is_file():
+        raise ValueError(f'{str(p)!r} is not a file')
+    try:
+        with p.open(newline='', encoding='utf-8-sig') as stream:
+            rows = list(csv.reader(stream))
+    except UnicodeDecodeError:
+        raise ValueError(f'{str(p)!r} is not a UTF-8 text CSV file') from None
+    except OSError as err:
+        raise ValueError(f'cannot read {str(p)!r}: {err.strerror}') from None
+    except csv.Error as err:
+        raise ValueError(f'{str(p)!r} is not valid CSV: {err}') from None
+    while rows and not any(cell.strip() for cell in rows[-1]):
+        rows.pop()
+    if not rows:
+        raise ValueError(f'{str(p)!r} is empty (expected a header row naming the columns)')
+    header = [cell.strip() for cell in rows[0]]
+    columns = []
+    for name in (u, y):
+        if name not in header:
+            raise ValueError(f'column {name!r} not found in {str(p)!r} '
+                             f'(columns: {", ".join(header)})')
+        if header.count(name) > 1:
+            raise ValueError(f'column name {name!r} appears {header.count(name)} times in the '
+                             f'header of {str(p)!r}')
+        columns.append(header.index(name))
+    data = rows[1:]
+    if not data:
+        raise ValueError(f'{str(p)!r} has a header but no data rows')
+    values = np.empty((2, len(data)))
+    for i, row in enumerate(data):
+        line = i + 2
+        if len(row) != len(header):
+            raise ValueError(f'{str(p)!r} line {line}: {len(row)} cells, the header has '
+                             f'{len(header)}')
+        for j, (name, col) in enumerate(zip((u, y), columns)):
+            values[j, i] = _number(row[col], f'{str(p)!r} line {line}, column {name!r}')
+    return SampleRecord(u=values[0], y=values[1], source=str(p), u_name=u, y_name=y)
+
+
+def _number(cell: str, where: str) -> float:
+    """Return the finite float in a CSV cell, or raise ValueError naming its place."""
+    text = cell.strip()
+    if not text:
+        raise ValueError(f'{where}: empty cell')
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f'{where}: {text!r} is not a number') from None
+    if not math.isfinite(value):
+        raise ValueError(f'{where}: non-finite value {text!r} (rows with NaN or inf are '
+                         f'not accepted; remove or fill them)')
+    return value
+
+
+def parse_topic_spec(spec: str) -> tuple[str, str | None]:
+    """Split ``TOPIC[:FIELD]`` into the topic and the field path (None when absent)."""
+    topic, sep, fieldpath = spec.partition(':')
+    topic = topic.strip()
+    if not topic.startswith('/'):
+        raise ValueError(f'bag signal {spec!r}: expected TOPIC[:FIELD] with an absolute topic '
+                         f'name, e.g. /servo/joint_states:position[0]')
+    if sep and not fieldpath.strip():
+        raise ValueError(f'bag signal {spec!r}: empty field after ":"')
+    return topic, (fieldpath.strip() if sep else None)
+
+
+def extract_field(msg: Any, fieldpath: str) -> float:
+    """Return the number at ``fieldpath`` (e.g. ``position[0]``, ``pose.position.x``)."""
+    value = msg
+    for part in fieldpath.split('.'):
+        match = _FIELD_PART.match(part)
+        if match is None:
+            raise ValueError(f'field {fieldpath!r}: cannot parse {part!r} '
+                             f'(expected NAME or NAME[INDEX])')
+        name, index = match.group(1), match.group(2)
+        if not hasattr(value, name) or name.startswith('_'):
+            known = ', '.join(_field_names(value))
+            raise ValueError(f'field {fieldpath!r}: {type(value).__name__} has no field '
+                             f'{name!r} (fields: {known or "none"})')
+        value = getattr(value, name)
+        if index is not None:
+            try:
+                count = len(value)
+            except TypeError:
+                raise ValueError(f'field {fieldpath!r}: {name!r} is not an array') from None
+            i = int(index)
+            if not -count <= i < count:
+                raise ValueError(f'field {fieldpath!r}: index {i} out of range, {name!r} has '
+                                 f'{count} elements')
+            value = value[i]
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
+        raise ValueError(f'field {fieldpath!r} is a {type(value).__name__}, not a number')
+    return float(value)
+
+
+def _field_names(msg: Any) -> list[str]:
+    """Return the message field names of a rosbags message object (dataclass)."""
+    names = getattr(msg, '__dataclass_fields__', None)
+    if names is not None:
+        return [n for n in names if not n.startswith('_')]
+    return []
+
+
+def _stamp_ns(msg: Any) -> int | None:
+    """Return ``header.stamp`` in nanoseconds, or None when the message has no header."""
+    header = getattr(msg, 'header', None)
+    stamp = getattr(header, 'stamp', None)
+    if stamp is None:
+        return None
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def load_bag(path: str | Path, u: str, y: str) -> SampleRecord:
+    """
+    Read u and y from a rosbag2 recording given as ``TOPIC[:FIELD]`` specifications.
+
+    ``path`` is a bag directory (with ``metadata.yaml``) or one ``.mcap`` / ``.db3`` storage
+    file. Without a field, ``data`` is used for messages that have one (``std_msgs``) and
+    ``position[0]`` for ``sensor_msgs/msg/JointState``. Messages are deserialised with the
+    definitions stored in the bag, or the ROS 2 Jazzy type store when the bag has none.
+
+    Pairing: u and y from the same topic pair per message. When both topics carry
+    ``header.stamp``, u and y pair by equal stamps (never by arrival order); messages without
+    a partner, and repeated stamps, are dropped and counted in ``n_unmatched``; a stamp step
+    larger than ``GAP_FACTOR`` times the median step starts a new segment. Without stamps,
+    the n-th u message pairs with the n-th y message in the order they were logged and the
+    surplus of the longer topic is counted as unmatched.
+    """
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.typesys import get_typestore, Stores
+
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f'no such bag: {str(p)!r}')
+    if p.is_dir() and not (p / 'metadata.yaml').exists():
+        raise ValueError(f'{str(p)!r} is a directory but not a rosbag2 recording '
+                         f'(no metadata.yaml)')
+    u_topic, u_field = parse_topic_spec(u)
+    y_topic, y_field = parse_topic_spec(y)
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    try:
+        with AnyReader([p], default_typestore=typestore) as reader:
+            topics = reader.topics
+            for topic in (u_topic, y_topic):
+                if topic not in topics:
+                    raise ValueError(f'topic {topic!r} not in bag {str(p)!r} '
+                                     f'(topics: {", ".join(sorted(topics)) or "none"})')
+            u_field = u_field or _default_field(u_topic, topics[u_topic].msgtype)
+            y_field = y_field or _default_field(y_topic, topics[y_topic].msgtype)
+            wanted = [c for c in reader.connections if c.topic in (u_topic, y_topic)]
+            u_msgs, y_msgs = [], []
+            for connection, _, raw in reader.messages(connections=wanted):
+                msg = reader.deserialize(raw, connection.msgtype)
+                if connection.topic == u_topic:
+                    u_msgs.append((_stamp_ns(msg), _read(msg, u_field, u_topic, len(u_msgs))))
+                if connection.topic == y_topic:
+                    y_msgs.append((_stamp_ns(msg), _read(msg, y_field, y_topic, len(y_msgs))))
+    except AnyReaderError as err:
+        raise ValueError(f'cannot read bag {str(p)!r}: {err}') from None
+    u_name, y_name = f'{u_topic}:{u_field}', f'{y_topic}:{y_field}'
+    source = str(p)
+    if u_topic == y_topic:
+        return _record([s for s, _ in u_msgs], [v for _, v in u_msgs],
+                       [v for _, v in y_msgs], 0, source, u_name, y_name, ())
+    if u_msgs and y_msgs and all(s is not None for s, _ in u_msgs + y_msgs):
+        return _pair_by_stamp(u_msgs, y_msgs, source, u_name, y_name)
+    n = min(len(u_msgs), len(y_msgs))
+    note = 'paired by logging order (a topic without header.stamp)'
+    return _record([None] * n, [v for _, v in u_msgs[:n]], [v for _, v in y_msgs[:n]],
+                   len(u_msgs) + len(y_msgs) - 2 * n, source, u_name, y_name, (note,))
+
+
+def _default_field(topic: str, msgtype: str | None) -> str:
+    """Return the field read from ``topic`` when the specification names none."""
+    if msgtype in DEFAULT_FIELDS:
+        return DEFAULT_FIELDS[msgtype]
+    if msgtype is not None and msgtype.startswith('std_msgs/msg/'):
+        return 'data'
+    raise ValueError(f'topic {topic!r} has type {msgtype}: name the field as '
+                     f'{topic}:FIELD (e.g. {topic}:data)')
+
+
+def _read(msg: Any, fieldpath: str, topic: str, index: int) -> float:
+    """Extract one finite number from a message, naming topic and message on error."""
+    try:
+        value = extract_field(msg, fieldpath)
+    except ValueError as err:
+        raise ValueError(f'topic {topic!r} message {index}: {err}') from None
+    if not math.isfinite(value):
+        raise ValueError(f'topic {topic!r} message {index}: non-finite value {value} in '
+                         f'{fieldpath!r}')
+    return value
+
+
+def _pair_by_stamp(u_msgs: list, y_msgs: list, source: str, u_name: str,
+                   y_name: str) -> SampleRecord:
+    """Pair stamped u and y values with equal stamps, in stamp order."""
+    u_map, y_map = {}, {}
+    duplicates = 0
+    for msgs, table in ((u_msgs, u_map), (y_msgs, y_map)):
+        for stamp, value in msgs:
+            if stamp in table:
+                duplicates += 1
+            else:
+                table[stamp] = value
+    common = sorted(u_map.keys() & y_map.keys())
+    unmatched = duplicates + len(u_map) + len(y_map) - 2 * len(common)
+    return _record(common, [u_map[s] for s in common], [y_map[s] for s in common],
+                   unmatched, source, u_name, y_name, ('paired by header.stamp',))
+
+
+def _record(stamps_ns: list, u_values: list, y_values: list, unmatched: int, source: str,
+            u_name: str, y_name: str, notes: tuple) -> SampleRecord:
+    """Build a SampleRecord, with segments split at stamp gaps."""
+    if not u_values:
+        raise ValueError(f'no (u, y) sample pairs in {source!r} for {u_name} and {y_name}'
+                         f'{" (no equal stamps)" if unmatched else ""}')
+    stamps = None
+    segments = (0,)
+    if stamps_ns and all(s is not None for s in stamps_ns):
+        ns = np.asarray(stamps_ns, dtype=np.int64)
+        stamps = ns * 1e-9
+        steps = np.diff(ns)
+        if steps.size:
+            median = float(np.median(steps))
+            if median > 0:
+                gaps = np.flatnonzero(steps > GAP_FACTOR * median) + 1
+                segments = (0,) + tuple(int(g) for g in gaps)
+    return SampleRecord(u=np.asarray(u_values, dtype=float), y=np.asarray(y_values, dtype=float),
+                        source=source, u_name=u_name, y_name=y_name, stamps=stamps,
+                        segments=segments, n_unmatched=int(unmatched), notes=notes)
