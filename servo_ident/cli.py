@@ -466,11 +466,14 @@ def _parse_range(text: str, n: int) -> tuple:
     """Parse ``A:B`` (B optional) into a validated [A, B) inside [0, n]."""
     left, sep, right = text.partition(':')
     try:
+        if not sep:
+            raise ValueError(text)
         a = int(left)
         b = int(right) if right.strip() else n
     except ValueError:
-        raise CliError(f'--validate expects A:B sample indices, got {text!r}', 2) from None
-    if not sep or not 0 <= a < b <= n:
+        raise CliError(f'--validate expects A:B sample indices (e.g. 512: or 512:1024), got '
+                       f'{text!r}', 2) from None
+    if not 0 <= a < b <= n:
         raise CliError(f'--validate {text}: need 0 <= A < B <= {n} (samples in the file)', 2)
     return a, b
 

@@ -67,7 +67,8 @@ class SampleRecord:
     offset : int
         Sample index (in the source) of ``u[0]``; non-zero after :meth:`select`.
     stamps : numpy.ndarray or None
-        Sample instants in seconds (bags with stamped messages), else None.
+        Sample instants as integer nanoseconds (``header.stamp``; bags with stamped
+        messages), else None.
     segments : tuple of int
         Positions in ``u``/``y`` where a contiguous stretch of samples starts (always
         starting with 0). A new segment begins after a gap in the stamps (a lost sample);
@@ -367,9 +368,8 @@ def _record(stamps_ns: list, u_values: list, y_values: list, unmatched: int, sou
     stamps = None
     segments = (0,)
     if stamps_ns and all(s is not None for s in stamps_ns):
-        ns = np.asarray(stamps_ns, dtype=np.int64)
-        stamps = ns * 1e-9
-        steps = np.diff(ns)
+        stamps = np.asarray(stamps_ns, dtype=np.int64)
+        steps = np.diff(stamps)
         if steps.size:
             median = float(np.median(steps))
             if median > 0:

@@ -40,7 +40,6 @@ import math
 from typing import Any, Iterable, Optional
 
 import numpy as np
-from scipy.signal import lfilter, lfiltic
 
 from servo_ident.estimation.regressor import ArxStructure, regression_matrix
 
@@ -307,6 +306,8 @@ def simulate(u: Any, y: Any, theta: Any, structure: ArxStructure, start: Optiona
     lo, hi = _target_range(y.size, structure, start, stop)
     th = _theta(theta, structure)
     na, nb, d = structure.na, structure.nb, structure.d
+    # scipy.signal costs about 1 s to import: load it only when a simulation is asked for.
+    from scipy.signal import lfilter, lfiltic
     a = np.concatenate(([1.0], th[:na]))
     b = np.concatenate((np.zeros(d + 1), th[na:]))
     past_y = y[lo - na:lo][::-1]

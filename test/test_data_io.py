@@ -1,0 +1,252 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Loading CSV files and rosbag2 recordings (issue 2, deliverable 5 inputs)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import get_typestore, Stores
+
+from servo_ident.data_io import extract_field, load_bag, load_csv, load_samples
+
+DATA = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'hydraulic_actuator.csv'
+U_TOPIC = '/servo/applied_command'
+Y_TOPIC = '/servo/joint_states'
+STORAGES = {'sqlite3': StoragePlugin.SQLITE3, 'mcap': StoragePlugin.MCAP}
+PERIOD_NS = 1_000_000
+
+
+def write_bag(path, u, y, *, storage='sqlite3', t0_ns=1_700_000_000_000_000_000,
+              skip_u=(), skip_y=(), shuffle_seed=None, command=None):
+    """
+    Write a rosbag2 with the plant's two stamped JointState topics (design.md topic table).
+
+    Sample i is stamped ``t0 + i ms`` on both topics; indices in ``skip_u``/``skip_y`` are
+    left out of that topic. ``shuffle_seed`` logs the messages in a random order (the
+    reader must pair by stamp, not by order). ``command`` adds a Float64 /servo/command
+    topic without stamps. Return the bag directory.
+    """
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    js = ts.types['sensor_msgs/msg/JointState']
+    header = ts.types['std_msgs/msg/Header']
+    time = ts.types['builtin_interfaces/msg/Time']
+    f64 = ts.types['std_msgs/msg/Float64']
+    records = []
+    for i, (ui, yi) in enumerate(zip(u, y)):
+        stamp_ns = t0_ns + i * PERIOD_NS
+        stamp = time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+        if i not in skip_u:
+            msg = js(header=header(stamp=stamp, frame_id=''), name=['valve'],
+                     position=np.array([ui]), velocity=np.array([], dtype=float),
+                     effort=np.array([], dtype=float))
+            records.append((U_TOPIC, stamp_ns + 10, msg, js.__msgtype__))
+        if i not in skip_y:
+            msg = js(header=header(stamp=stamp, frame_id=''), name=['piston'],
+                     position=np.array([yi]), velocity=np.array([2.0 * yi]),
+                     effort=np.array([-yi]))
+            records.append((Y_TOPIC, stamp_ns + 20, msg, js.__msgtype__))
+        if command is not None:
+            records.append(('/servo/command', stamp_ns + 5, f64(data=float(command[i])),
+                            f64.__msgtype__))
+    if shuffle_seed is not None:
+        order = np.random.default_rng(shuffle_seed).permutation(len(records))
+        records = [records[j] for j in order]
+    path = Path(path)
+    with Writer(path, version=9, storage_plugin=STORAGES[storage]) as writer:
+        conns = {}
+        for topic, _, _, msgtype in records:
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
+        for log_ns, (topic, stamp, msg, msgtype) in enumerate(records):
+            # log time follows the (possibly shuffled) order of writing
+            writer.write(conns[topic], 1 + log_ns, ts.serialize_cdr(msg, msgtype))
+    return path
+
+
+def _write(tmp_path, text, name='data.csv'):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+# ---------------------------------------------------------------------------- CSV
+
+def test_csv_values_are_exact():
+    rec = load_csv(DATA, 'u', 'p')
+    table = np.loadtxt(DATA, delimiter=',', skiprows=1)
+    np.testing.assert_array_equal(rec.u, table[:, 1])
+    np.testing.assert_array_equal(rec.y, table[:, 2])
+    assert (len(rec), rec.offset, rec.segments, rec.stamps) == (1024, 0, (0,), None)
+
+
+def test_csv_with_bom_spaces_and_blank_last_line(tmp_path):
+    p = _write(tmp_path, '\ufeff t , u ,y\n0, 1.5 ,-2\n1,2.5e-1,3\n\n')
+    rec = load_samples(p, 'u', 'y')
+    np.testing.assert_array_equal(rec.u, [1.5, 0.25])
+    np.testing.assert_array_equal(rec.y, [-2.0, 3.0])
+
+
+def test_select_uses_file_indices():
+    rec = load_csv(DATA, 'u', 'p')
+    part = rec.select(100, 300)
+    assert (part.offset, len(part)) == (100, 200)
+    np.testing.assert_array_equal(part.u, rec.u[100:300])
+    again = part.select(150, None)
+    assert again.offset == 150 and len(again) == 150
+    np.testing.assert_array_equal(again.y, rec.y[150:300])
+
+
+@pytest.mark.parametrize('start, stop, reason', [
+    (1024, None, 'outside the samples'),
+    (10, 10, 'must be greater than'),
+    (0, 2000, 'beyond the end'),
+])
+def test_select_refuses_bad_ranges(start, stop, reason):
+    with pytest.raises(ValueError, match=reason):
+        load_csv(DATA, 'u', 'p').select(start, stop)
+
+
+@pytest.mark.parametrize('text, reason', [
+    ('', 'is empty'),
+    ('k,u,y\n', 'no data rows'),
+    ('k,u,p\n0,1,2\n', "column 'y' not found .*columns: k, u, p"),
+    ('k,u,y,u\n0,1,2,3\n', "'u' appears 2 times"),
+    ('k,u,y\n0,1,2\n1,2\n', 'line 3: 2 cells, the header has 3'),
+    ('k,u,y\n0,1,2\n1,abc,2\n', "line 3, column 'u': 'abc' is not a number"),
+    ('k,u,y\n0,1,\n', "line 2, column 'y': empty cell"),
+    ('k,u,y\n0,1,2\n1,nan,2\n', "line 3, column 'u': non-finite value 'nan'"),
+    ('k,u,y\n0,1,inf\n', 'non-finite'),
+])
+def test_bad_csv_content_is_reported_with_its_place(tmp_path, text, reason):
+    p = _write(tmp_path, text)
+    with pytest.raises(ValueError, match=reason):
+        load_csv(p, 'u', 'y')
+
+
+def test_missing_binary_and_directory_inputs(tmp_path):
+    with pytest.raises(ValueError, match='no such file'):
+        load_samples(tmp_path / 'nope.csv', 'u', 'y')
+    binary = tmp_path / 'x.csv'
+    binary.write_bytes(b'\xff\xfe\x00\x81 not text')
+    with pytest.raises(ValueError, match='not a UTF-8'):
+        load_samples(binary, 'u', 'y')
+    with pytest.raises(ValueError, match='not a rosbag2 recording'):
+        load_samples(tmp_path, '/a', '/b')
+
+
+# ---------------------------------------------------------------------------- rosbag2
+
+@pytest.fixture(params=sorted(STORAGES))
+def storage(request):
+    return request.param
+
+
+def _signals(n=40, seed=1):
+    rng = np.random.default_rng(seed)
+    return rng.standard_normal(n), rng.standard_normal(n)
+
+
+def _storage_file(bag):
+    files = [p for p in bag.iterdir() if p.suffix in ('.db3', '.mcap')]
+    assert len(files) == 1
+    return files[0]
+
+
+def test_bag_round_trip_directory_and_storage_file(tmp_path, storage):
+    u, y = _signals()
+    bag = write_bag(tmp_path / 'bag', u, y, storage=storage)
+    for path in (bag, _storage_file(bag)):
+        rec = load_samples(path, U_TOPIC, Y_TOPIC)
+        np.testing.assert_array_equal(rec.u, u)
+        np.testing.assert_array_equal(rec.y, y)
+        assert rec.u_name == f'{U_TOPIC}:position[0]'
+        assert rec.segments == (0,) and rec.n_unmatched == 0
+        np.testing.assert_array_equal(np.diff(rec.stamps), PERIOD_NS)
+        assert rec.stamps[0] == 1_700_000_000_000_000_000
+
+
+def test_bag_pairs_by_stamp_not_by_order(tmp_path, storage):
+    u, y = _signals(60, seed=2)
+    bag = write_bag(tmp_path / 'bag', u, y, storage=storage, shuffle_seed=3,
+                    skip_u={17}, skip_y={40, 41})
+    rec = load_bag(bag, U_TOPIC, Y_TOPIC)
+    keep = [i for i in range(60) if i not in (17, 40, 41)]
+    np.testing.assert_array_equal(rec.u, u[keep])
+    np.testing.assert_array_equal(rec.y, y[keep])
+    assert rec.n_unmatched == 3            # y_17, u_40, u_41 found no partner
+    # the holes at 17 and 40..41 start new segments (the regressor history restarts there)
+    assert rec.segments == (0, 17, 39)
+    part = rec.select(20, None)
+    assert part.segments == (0, 19)
+
+
+def test_bag_fields_and_same_topic_pairing(tmp_path, storage):
+    u, y = _signals(10, seed=4)
+    bag = write_bag(tmp_path / 'bag', u, y, storage=storage, command=u + 1.0)
+    rec = load_bag(bag, f'{Y_TOPIC}:effort[0]', f'{Y_TOPIC}:velocity[0]')
+    np.testing.assert_array_equal(rec.u, -y)
+    np.testing.assert_array_equal(rec.y, 2.0 * y)
+    unstamped = load_bag(bag, '/servo/command', Y_TOPIC)
+    assert unstamped.u_name == '/servo/command:data'
+    np.testing.assert_array_equal(unstamped.u, u + 1.0)
+    np.testing.assert_array_equal(unstamped.y, y)
+    assert 'logging order' in unstamped.notes[0]
+
+
+@pytest.mark.parametrize('u_spec, reason', [
+    ('/servo/nothing', r"topic '/servo/nothing' not in bag .*topics: /servo/applied_command, "
+                       r'/servo/joint_states'),
+    ('servo/applied_command', 'absolute topic name'),
+    (f'{U_TOPIC}:', 'empty field'),
+    (f'{U_TOPIC}:positon[0]', "has no field 'positon'"),
+    (f'{U_TOPIC}:position[3]', 'index 3 out of range'),
+    (f'{U_TOPIC}:name[0]', 'is a str, not a number'),
+    (f'{U_TOPIC}:header', 'not a number'),
+    (f'{U_TOPIC}:position[x]', 'cannot parse'),
+])
+def test_bad_bag_specifications(tmp_path, u_spec, reason):
+    u, y = _signals(5)
+    bag = write_bag(tmp_path / 'bag', u, y)
+    with pytest.raises(ValueError, match=reason):
+        load_bag(bag, u_spec, Y_TOPIC)
+
+
+def test_bag_without_pairs_and_missing_bag(tmp_path):
+    u, y = _signals(5)
+    bag = write_bag(tmp_path / 'bag', u, y, skip_u={0, 2, 4}, skip_y={1, 3})
+    with pytest.raises(ValueError, match='no \\(u, y\\) sample pairs'):
+        load_bag(bag, f'{U_TOPIC}:position[0]', Y_TOPIC)
+    with pytest.raises(ValueError, match='no such bag'):
+        load_bag(tmp_path / 'missing.mcap', U_TOPIC, Y_TOPIC)
+    broken = tmp_path / 'broken.mcap'
+    broken.write_bytes(b'not an mcap file at all')
+    with pytest.raises(ValueError, match='cannot read bag'):
+        load_samples(broken, U_TOPIC, Y_TOPIC)
+
+
+def test_extract_field_walks_nested_attributes():
+    class Inner:
+        x = 1.5
+        values = [4, 5.5]
+
+    class Outer:
+        pose = Inner()
+
+    assert extract_field(Outer(), 'pose.x') == 1.5
+    assert extract_field(Outer(), 'pose.values[-1]') == 5.5
+    with pytest.raises(ValueError, match='is not an array'):
+        extract_field(Outer(), 'pose.x[0]')
