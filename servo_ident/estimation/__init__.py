@@ -22,6 +22,7 @@ from servo_ident.estimation.methods import make_estimator, method_options, METHO
 from servo_ident.estimation.ngrad import NormalisedGradient
 from servo_ident.estimation.regressor import ArxHistory, ArxStructure, regression_matrix
 from servo_ident.estimation.rls import RLS
+from servo_ident.estimation.validation import compare_orders, validate_model  # noqa: F401
 from servo_ident.estimation.window import WindowLS
 from servo_ident.estimation.wrls import WRLS
 
