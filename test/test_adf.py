@@ -29,7 +29,8 @@ A2 = np.poly([0.6, 0.2 + 0.5j, 0.2 - 0.5j]).real
 B2 = np.array([0.0, 0.5, 0.4, -0.2])
 THETA1 = np.r_[A1[1:], B1[1:]]
 THETA2 = np.r_[A2[1:], B2[1:]]
-VARIANTS = [(order, formula) for order in ('delayed', 'current') for formula in ('book', 'kulhavy')]
+VARIANTS = [(order, formula) for order in ('delayed', 'current')
+            for formula in ('book', 'kulhavy')]
 
 
 def simulate(u, noise, seed):
