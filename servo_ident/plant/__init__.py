@@ -29,7 +29,8 @@ parameter indices), ``valve``, ``orifice``, ``chambers``, ``friction``, ``endsto
 transducers), ``stand`` (the sampled interface), ``linearise`` (small-signal model).
 """
 
-from servo_ident.plant.dynamics import dynamics, equilibrium_pressure, initial_state
+from servo_ident.plant.dynamics import (dynamics, dynamics_reference, equilibrium_pressure,
+                                        initial_state)
 from servo_ident.plant.integrator import rk4_run, rk4_run_fast, rk4_sample, rk4_sample_fast
 from servo_ident.plant.jit import HAVE_NUMBA
 from servo_ident.plant.linearise import jacobian, linearise, LinearModel, operating_point
@@ -39,7 +40,7 @@ from servo_ident.plant.stand import Measurement, TestStand
 
 __all__ = [
     'HAVE_NUMBA', 'LinearModel', 'Measurement', 'PlantParams', 'TestStand', 'Transducer',
-    'dac_output', 'describe', 'dynamics', 'equilibrium_pressure', 'initial_state', 'jacobian',
-    'linearise', 'operating_point', 'quantise', 'rk4_run', 'rk4_run_fast', 'rk4_sample',
-    'rk4_sample_fast',
+    'dac_output', 'describe', 'dynamics', 'dynamics_reference', 'equilibrium_pressure',
+    'initial_state', 'jacobian', 'linearise', 'operating_point', 'quantise', 'rk4_run',
+    'rk4_run_fast', 'rk4_sample', 'rk4_sample_fast',
 ]

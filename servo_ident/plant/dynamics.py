@@ -18,7 +18,8 @@ The assembled right-hand side of the valve-cylinder model (plant.md "States and 
 
 :func:`state_derivative` is the kernel (plain Python, compiled by numba inside the
 integrator); :func:`dynamics` wraps it in python-control's ``updfcn(t, x, u, params)`` shape
-for oracles such as ``scipy.integrate.solve_ivp`` and for linearisation.
+for oracles such as ``scipy.integrate.solve_ivp`` and for linearisation, running the
+compiled kernel; :func:`dynamics_reference` runs the very same equations interpreted.
 """
 
 from typing import Optional
@@ -29,7 +30,7 @@ from servo_ident.plant import layout as L
 from servo_ident.plant.chambers import chamber_volumes, net_flows, pressure_rate
 from servo_ident.plant.endstops import endstop_force
 from servo_ident.plant.friction import friction_force
-from servo_ident.plant.jit import kernel
+from servo_ident.plant.jit import compile_kernel, kernel
 from servo_ident.plant.orifice import metering_flows
 from servo_ident.plant.params import PlantParams
 from servo_ident.plant.supply import supply_rate
@@ -91,9 +92,22 @@ def state_derivative(x, u, p, dx) -> None:
         dx[L.P_S] = supply_rate(x[L.P_S], p[L.K_SUPPLY], p[L.K_SUPPLY_TAU])
 
 
+@kernel
+def derivative(x, u, p):
+    """Return ``dx/dt`` as a new array (:func:`state_derivative` without an output argument)."""
+    dx = np.zeros(x.shape[0])
+    state_derivative(x, u, p, dx)
+    return dx
+
+
+derivative_fast = compile_kernel(derivative)
+
+
 def dynamics(t: float, x: np.ndarray, u, params: PlantParams) -> np.ndarray:
     """
-    Return ``dx/dt`` in python-control's ``updfcn(t, x, u, params)`` shape (plain Python).
+    Return ``dx/dt`` in python-control's ``updfcn(t, x, u, params)`` shape.
+
+    Runs the compiled kernel (numba); :func:`dynamics_reference` is the interpreted one.
 
     Parameters
     ----------
@@ -112,12 +126,22 @@ def dynamics(t: float, x: np.ndarray, u, params: PlantParams) -> np.ndarray:
         The state derivative, same shape as ``x``.
 
     """
+    return derivative_fast(*_arguments(x, u, params))
+
+
+def dynamics_reference(t: float, x: np.ndarray, u, params: PlantParams) -> np.ndarray:
+    """Return ``dx/dt`` like :func:`dynamics`, with the equations run as plain Python."""
+    return derivative(*_arguments(x, u, params))
+
+
+def _arguments(x, u, params: PlantParams):
+    """Return the kernel arguments (state, command, packed parameters), checked."""
     x = np.asarray(x, dtype=float)
     if x.shape != (params.n_states,):
         raise ValueError(f'state must have shape ({params.n_states},), got {x.shape}')
-    dx = np.zeros(params.n_states)
-    state_derivative(x, float(np.asarray(u, dtype=float).reshape(-1)[0]), params.packed(), dx)
-    return dx
+    if not isinstance(u, float):
+        u = float(np.asarray(u, dtype=float).reshape(-1)[0])
+    return x, u, params.packed()
 
 
 def equilibrium_pressure(params: PlantParams) -> float:

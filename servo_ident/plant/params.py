@@ -239,6 +239,14 @@ class PlantParams:
 
     def packed(self) -> np.ndarray:
         """Return the float64 vector the compiled kernels read (index names in ``layout``)."""
+        cached = self.__dict__.get('_packed')
+        if cached is None:
+            cached = self._pack()
+            object.__setattr__(self, '_packed', cached)
+        return cached.copy()
+
+    def _pack(self) -> np.ndarray:
+        """Build the packed vector (see :meth:`packed`)."""
         p = np.zeros(layout.N_PACKED)
         p[layout.K_AREA_A] = self.area_a
         p[layout.K_AREA_B] = self.area_b
