@@ -380,7 +380,8 @@ class Noise(Signal):
     def value(self, t: np.ndarray) -> np.ndarray:
         """Return the noise at ``t``."""
         k = np.floor(np.asarray(t) / self.sample_time + EDGE_EPS).astype(np.int64)
-        key = _splitmix64(np.uint64(self.seed) * np.uint64(0x2545F4914F6CDD1D)
-                          + k.astype(np.uint64))
+        with np.errstate(over='ignore'):
+            stream = np.uint64(self.seed) * np.uint64(0x2545F4914F6CDD1D)
+            key = _splitmix64(stream + k.astype(np.uint64))
         unit = (_splitmix64(key) >> np.uint64(11)).astype(np.float64) / float(2 ** 53)
         return self.offset + self.amplitude * (2.0 * unit - 1.0)
