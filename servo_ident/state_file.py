@@ -162,3 +162,21 @@ def load_state(path: str, kind: str) -> Optional[dict]:
     if _digest(_canonical(state)) != data.get('sha256'):
         raise StateFileError(f'{path} failed its checksum (corrupted or edited)')
     return state
+
+
+def set_aside(path: str) -> Optional[str]:
+    """
+    Rename an unusable state file to ``<path>.rejected`` and return that path.
+
+    A node that ignores a corrupt or mismatched file keeps it for inspection this way
+    instead of overwriting it at its next save. Returns None when there is nothing to move
+    or the rename fails.
+    """
+    if not os.path.isfile(path):
+        return None
+    target = path + '.rejected'
+    try:
+        os.replace(path, target)
+    except OSError:
+        return None
+    return target

@@ -23,7 +23,7 @@ import pytest
 
 from servo_ident import state_file
 from servo_ident.estimation import ArxStructure, Estimator, make_estimator, run_batch
-from servo_ident.state_file import load_state, save_state, StateFileError
+from servo_ident.state_file import load_state, save_state, set_aside, StateFileError
 
 
 def estimator_state():
@@ -127,3 +127,13 @@ def test_unreadable_paths_raise_a_reason(tmp_path, monkeypatch):
     (tmp_path / 'big.json').write_text(json.dumps({'format': 'x' * 20}))
     with pytest.raises(StateFileError, match='larger than any state file'):
         load_state(str(tmp_path / 'big.json'), 'identifier')
+
+
+def test_set_aside_keeps_a_rejected_file_for_inspection(tmp_path):
+    path = tmp_path / 's.json'
+    assert set_aside(str(path)) is None
+    path.write_text('garbage')
+    assert set_aside(str(path)) == str(path) + '.rejected'
+    assert not path.exists()
+    assert (tmp_path / 's.json.rejected').read_text() == 'garbage'
+    assert set_aside(str(tmp_path)) is None  # a directory is not moved
