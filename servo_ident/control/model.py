@@ -28,6 +28,7 @@ import math
 
 import numpy as np
 
+from servo_ident.control.polynomials import poly_roots
 from servo_ident.estimation.base import check_float
 from servo_ident.estimation.regressor import ArxStructure
 
@@ -122,14 +123,14 @@ class ArxModel:
     def poles(self) -> np.ndarray:
         """Return the roots of ``z^na A(z^-1)`` (computed once)."""
         if self._poles is None:
-            object.__setattr__(self, '_poles', np.roots(self.a))
+            object.__setattr__(self, '_poles', poly_roots(self.a))
         return self._poles
 
     @property
     def zeros(self) -> np.ndarray:
         """Return the finite non-zero-delay zeros: roots of ``b1 z^(nb-1) + .. + b_nb``."""
         if self._zeros is None:
-            object.__setattr__(self, '_zeros', np.roots(self.b[1:]))
+            object.__setattr__(self, '_zeros', poly_roots(self.b[1:]))
         return self._zeros
 
     @property

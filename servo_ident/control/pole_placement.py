@@ -1,0 +1,266 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Pole-placement design from the identified model (tuning.md, rules: the default).
+
+Solve the Diophantine equation ``A (1 - z^-1) R~ + z^-d B Q = D`` for the controller
+``(1 - z^-1) R~ u = Q e``; it cancels nothing, so it serves the integrating cylinder.
+
+``structure='minimal'`` (default) takes the controller of minimal degree that places every
+closed-loop pole: ``R~`` monic of degree ``nb + d - 1``, ``Q`` of degree ``na``; the equation is
+then a square Sylvester system of size ``n = na + nb + d``. For ``na = nb = 2, d = 0`` this is
+tuning.md's 4x4 system in ``(q0, q1, q2, gamma)``; for the plant's ARX(3) it is a PID with a
+second-order ``R~`` and a third ``Q`` coefficient (``Design.is_pid`` is False).
+
+``structure='pid'`` keeps ``R~ = 1 + gamma z^-1``, ``Q = q0 + q1 z^-1 + q2 z^-2``. Where that
+controller is of minimal degree (``na <= 2``, ``nb + d <= 2``) it is the exact design above.
+For a higher-order model four poles are placed exactly (the dominant pair and the next pair)
+and the remaining ``max(na, nb + d) - 2`` are left free: ``A (1 - z^-1)(1 + gamma z^-1) +
+z^-d B Q = D4 F`` with an unknown monic ``F``, still a square linear system. The free poles are
+reported in ``Design.poles`` and ``Design.note``; the supervisor checks them like any other.
+
+Desired poles (all in the z-plane; the closed loop has exactly these):
+
+1. the dominant pair of natural frequency ``omega`` and damping ``zeta`` (tuning.md's ``d1``,
+   ``d2``; default 2 pi 5 rad/s and 0.9);
+2. every lightly damped open-loop pair of ``A`` faster than ``omega`` (the hydraulic
+   resonance, ~59 Hz, zeta ~0.02-0.1) is kept at its natural frequency with its damping
+   raised to ``resonance_zeta`` (default 0.3); better damped fast pairs stay where they are.
+   Moving the resonance to the origin instead, as the plain rule would, leaves a gain margin
+   of 1.5 and a modulus margin of 0.3 on the ARX(3) of the cylinder, against about 5 and
+   0.78 this way (test_tuning.py asserts the margins and the survival of plant.md's mass
+   and supply-pressure changes);
+3. the rest at the origin.
+
+``poles=[..]`` replaces 1 and 2 by an explicit list (conjugate pairs complete).
+
+Refusals (:class:`DesignRejected`): ``A (1 - z^-1)`` and ``z^-d B`` nearly share a root (the
+Sylvester matrix is then singular: a common factor can be neither moved nor placed), or the
+column-scaled Sylvester matrix has a condition number above ``cond_max``.
+"""
+
+import cmath
+import math
+from typing import Optional, Sequence
+
+import numpy as np
+
+from servo_ident.control.design import Design, DesignRejected
+from servo_ident.control.model import ArxModel
+from servo_ident.control.polynomials import poly_roots
+from servo_ident.estimation.base import check_choice, check_float
+
+RULE = 'pole_placement'
+STRUCTURES = ('minimal', 'pid')
+DEFAULT_OMEGA = 2.0 * math.pi * 5.0
+DEFAULT_ZETA = 0.9
+DEFAULT_RESONANCE_ZETA = 0.3
+DEFAULT_COND_MAX = 1e8
+DEFAULT_COMMON_FACTOR_TOL = 1e-3
+
+_DIFF = np.array([1.0, -1.0])
+
+
+def pair_polynomial(omega: float, zeta: float, T0: float) -> np.ndarray:
+    """
+    Return ``[1, d1, d2]``: the discrete pole pair of natural frequency and damping.
+
+    tuning.md: ``d1 = -2 exp(-zeta w T0) cos(w T0 sqrt(1 - zeta^2))``,
+    ``d2 = exp(-2 zeta w T0)``; for ``zeta > 1`` the cosine of an imaginary argument is the
+    ``cosh`` of ``w T0 sqrt(zeta^2 - 1)`` (two real poles).
+    """
+    rad = math.exp(-zeta * omega * T0)
+    c = cmath.cos(omega * T0 * cmath.sqrt(1.0 - zeta * zeta)).real
+    return np.array([1.0, -2.0 * rad * c, rad * rad])
+
+
+def pair_roots(omega: float, zeta: float, T0: float) -> np.ndarray:
+    """Return the two roots ``exp(T0 omega (-zeta +- sqrt(zeta^2 - 1)))``."""
+    root = cmath.sqrt(zeta * zeta - 1.0)
+    return np.array([cmath.exp(T0 * omega * (-zeta + root)),
+                     cmath.exp(T0 * omega * (-zeta - root))])
+
+
+def _check_poles(poles) -> np.ndarray:
+    p = np.array(poles, dtype=complex).ravel()
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f'poles must be finite, got {p.tolist()}')
+    upper = np.sort_complex(p[p.imag > 0])
+    lower = np.sort_complex(np.conj(p[p.imag < 0]))
+    if upper.shape != lower.shape or not np.allclose(upper, lower, rtol=0, atol=1e-12):
+        raise ValueError('complex poles must come in conjugate pairs')
+    return p
+
+
+def _poly_of_roots(roots: np.ndarray) -> np.ndarray:
+    return np.real(np.poly(roots)) if roots.size else np.ones(1)
+
+
+def desired_poles(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float = DEFAULT_ZETA,
+                  resonance_zeta: Optional[float] = DEFAULT_RESONANCE_ZETA):
+    """
+    Return ``(polynomial, poles)`` of the placed part of ``D`` (the rest goes to the origin).
+
+    The dominant pair first, then the fast open-loop pairs of ``A`` with damping raised to
+    ``resonance_zeta`` (None: none kept), in order of rising natural frequency.
+    """
+    T0 = model.T0
+    polys = [pair_polynomial(omega, zeta, T0)]
+    roots = [pair_roots(omega, zeta, T0)]
+    if resonance_zeta is not None:
+        for w_p, z_p in sorted(zip(*model.pole_frequencies())):
+            if w_p > omega:
+                z_new = max(z_p, resonance_zeta)
+                polys.append(pair_polynomial(w_p, z_new, T0))
+                roots.append(pair_roots(w_p, z_new, T0))
+    return polys, roots
+
+
+def _shifted(p: np.ndarray, shift: int, n: int) -> np.ndarray:
+    """Return ``z^-shift p`` as rows 1..n (the z^0 row is always fixed by monicity)."""
+    col = np.zeros(n + 1)
+    m = min(p.size, n + 1 - shift)
+    col[shift:shift + m] = p[:m]
+    return col[1:]
+
+
+def _solve(columns, rhs: np.ndarray, cond_max: float) -> np.ndarray:
+    """Solve the column-scaled square system; refuse it when ill-conditioned."""
+    M = np.column_stack(columns)
+    scale = np.linalg.norm(M, axis=0)
+    if np.any(scale == 0.0):
+        raise DesignRejected(RULE, 'Sylvester matrix has a zero column (B = 0?)')
+    Ms = M / scale
+    cond = np.linalg.cond(Ms)
+    if not cond <= cond_max:
+        raise DesignRejected(RULE, f'Sylvester matrix ill-conditioned (cond {cond:.3g} > '
+                                   f'{cond_max:.3g}): A and B nearly share a root')
+    x = np.linalg.solve(Ms, rhs) / scale
+    if not np.all(np.isfinite(x)):
+        raise DesignRejected(RULE, 'Diophantine solution is not finite')
+    return x
+
+
+def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float = DEFAULT_ZETA,
+                   resonance_zeta: Optional[float] = DEFAULT_RESONANCE_ZETA,
+                   poles: Optional[Sequence[complex]] = None, structure: str = 'minimal',
+                   cond_max: float = DEFAULT_COND_MAX,
+                   common_factor_tol: float = DEFAULT_COMMON_FACTOR_TOL) -> Design:
+    """
+    Return the pole-placement design (module docstring) for ``model``.
+
+    Parameters
+    ----------
+    model : ArxModel
+        Identified model.
+    omega, zeta : float
+        Dominant pair [rad/s] and its damping (> 0).
+    resonance_zeta : float or None
+        Damping given to the fast lightly damped open-loop pairs (None: put them at the
+        origin like the rest).
+    poles : sequence of complex, optional
+        Explicit placed poles instead of ``omega``, ``zeta``, ``resonance_zeta``.
+    structure : str
+        ``'minimal'`` or ``'pid'``.
+    cond_max : float
+        Largest accepted condition number of the column-scaled Sylvester matrix.
+    common_factor_tol : float
+        Smallest accepted z-plane distance between a root of ``A (1 - z^-1)`` and a zero.
+
+    Raises
+    ------
+    DesignRejected
+        For a near common factor or an ill-conditioned system.
+    ValueError
+        For invalid targets, or more explicit poles than the structure can place.
+
+    """
+    omega = check_float('omega', omega, low=0.0)
+    zeta = check_float('zeta', zeta, low=0.0)
+    if resonance_zeta is not None:
+        resonance_zeta = check_float('resonance_zeta', resonance_zeta, low=0.0)
+    check_choice('structure', structure, STRUCTURES)
+    cond_max = check_float('cond_max', cond_max, low=1.0)
+    common_factor_tol = check_float('common_factor_tol', common_factor_tol, low=0.0,
+                                    low_open=False)
+    targets = {'omega': omega, 'zeta': zeta, 'resonance_zeta': resonance_zeta,
+               'structure': structure}
+
+    dist = model.common_factor_distance(include_integrator=True)
+    if dist < common_factor_tol:
+        raise DesignRejected(RULE, f'A(1 - z^-1) and B nearly share a root (distance '
+                                   f'{dist:.3g} < {common_factor_tol:.3g})')
+
+    na, nb, d = model.na, model.nb, model.d
+    n_min = na + nb + d
+    nr_min, nq_min = nb + d - 1, na
+    pid_is_minimal = nr_min <= 1 and nq_min <= 2
+    if structure == 'pid' and not pid_is_minimal:
+        n_place = 4
+        n = max(na + 2, nb + d + 2)
+    else:
+        n_place = n = n_min
+
+    if poles is not None:
+        p = _check_poles(poles)
+        if p.size > n_place:
+            raise ValueError(f'{p.size} poles given, the {structure} structure places '
+                             f'{n_place} for na={na}, nb={nb}, d={d}')
+        placed = p
+        dpoly = _poly_of_roots(p)
+        targets['poles'] = tuple(complex(v) for v in p)
+        note = ''
+    else:
+        polys, roots = desired_poles(model, omega=omega, zeta=zeta,
+                                     resonance_zeta=resonance_zeta)
+        dpoly = polys[0]
+        placed = [roots[0]]
+        dropped = 0
+        for pp, rr in zip(polys[1:], roots[1:]):
+            if dpoly.size - 1 + 2 <= n_place:
+                dpoly = np.convolve(dpoly, pp)
+                placed.append(rr)
+            else:
+                dropped += 1
+        placed = np.concatenate(placed)
+        note = f'{dropped} resonance pair(s) did not fit and went to the origin' if dropped else ''
+    placed = np.concatenate([placed, np.zeros(n_place - placed.size)])
+
+    ad = np.convolve(model.a, _DIFF)
+    bd = model.bd
+    if n_place == n:                     # exact: R~ of degree nb + d - 1, Q of degree na
+        nr, nq = nr_min, nq_min
+        columns = ([_shifted(ad, j, n) for j in range(1, nr + 1)]
+                   + [_shifted(bd, i, n) for i in range(nq + 1)])
+        x = _solve(columns, _shifted(dpoly, 0, n) - _shifted(ad, 0, n), cond_max)
+        r = np.r_[1.0, x[:nr]]
+        q = x[nr:]
+        if structure == 'pid':
+            r = np.r_[r, np.zeros(2 - r.size)]
+            q = np.r_[q, np.zeros(3 - q.size)]
+        all_poles = placed
+    else:                                # PID on a higher-order model: 4 placed, rest free
+        nf = n - 4
+        d4 = np.r_[dpoly, np.zeros(5 - dpoly.size)]
+        columns = ([_shifted(ad, 1, n)] + [_shifted(bd, i, n) for i in range(3)]
+                   + [-_shifted(d4, j, n) for j in range(1, nf + 1)])
+        x = _solve(columns, _shifted(d4, 0, n) - _shifted(ad, 0, n), cond_max)
+        r = np.r_[1.0, x[0]]
+        q = x[1:4]
+        free = poly_roots(np.r_[1.0, x[4:]])
+        all_poles = np.concatenate([placed, free])
+        note = (f'PID structure on na={na}, nb={nb}, d={d}: 4 poles placed, {nf} free at '
+                + ', '.join(f'{v:.4g}' for v in free))
+    return Design(RULE, tuple(q), tuple(r), model.T0, targets, tuple(all_poles), note)
