@@ -210,6 +210,13 @@ def _add_test_args(p: argparse.ArgumentParser) -> None:
                         f'that still counts as white (default {DEFAULT_THRESHOLD})')
 
 
+def _add_settle_arg(g) -> None:
+    """Add --settle (start-up updates left out of the a-priori error statistics)."""
+    g.add_argument('--settle', type=_int_at_least(0), metavar='N',
+                   help='leave the first N updates (the start-up transient) out of the '
+                        'a-priori error RMS and R(tau) (default 10 x the number of parameters)')
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Return the argument parser of ``servo-ident``."""
     parser = _Parser(
@@ -237,9 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_method_args(p)
     _add_test_args(p)
     g = p.add_argument_group('output')
-    g.add_argument('--settle', type=_int_at_least(0), metavar='N',
-                   help='leave the first N updates (the start-up transient) out of the '
-                        'a-priori error RMS and R(tau) (default 10 x the number of parameters)')
+    _add_settle_arg(g)
     g.add_argument('--validate', metavar='A:B',
                    help='validate the final estimate on the targets [A, B) of the file '
                         '(one-step and simulation RMS, FIT, residual tests); B may be empty '
@@ -292,6 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument('--out-dir', required=True, metavar='DIR',
                    help='directory for the report (created if missing)')
     g.add_argument('--quiet', action='store_true', help='no progress bar, no text summary')
+    _add_settle_arg(g)
     _add_test_args(p)
     p.set_defaults(func=cmd_paper)
     return parser
@@ -499,6 +505,11 @@ def _source_dict(rec: SampleRecord) -> dict:
             'notes': list(rec.notes)}
 
 
+def _settle(args, structure: ArxStructure) -> int:
+    """Return the number of start-up updates left out of the error statistics."""
+    return 10 * structure.n_params if args.settle is None else args.settle
+
+
 def _error_test(error, args) -> Optional[object]:
     """Return the whiteness test of the a-priori errors, or None if too short."""
     lag = args.max_lag
@@ -534,7 +545,7 @@ def cmd_identify(args) -> int:
         progress.close()
     labels = structure.labels
     final = theta[-1]
-    settle = 10 * structure.n_params if args.settle is None else args.settle
+    settle = _settle(args, structure)
     settled = error[settle:]
     err_test = _error_test(settled, args)
     validation = None
@@ -710,6 +721,7 @@ def cmd_paper(args) -> int:
     except OSError as err:
         raise CliError(f'cannot create {str(out)!r}: {err.strerror}', 1) from None
     labels = structure.labels
+    settle = _settle(args, structure)
     try:
         theta_ls = arx_least_squares(rec.u, rec.y, structure, stop=split - lo)
     except ValueError as err:
@@ -727,13 +739,16 @@ def cmd_paper(args) -> int:
         at_split = theta[np.flatnonzero(k < split)[-1]]
         val = _validation(full, at_split, structure, split, hi, args)
         later = k >= split
+        early = (k < split) & (np.arange(k.size) >= settle)
         results[method] = {
             'options': est.options(),
             'theta_at_split': _theta_dict(labels, at_split),
             'theta_final': _theta_dict(labels, theta[-1]),
             'validation': val.as_dict(),
             'a_priori_error': {
-                'rms_estimation': float(np.sqrt(np.mean(error[~later] ** 2))),
+                'settle_updates': settle,
+                'rms_estimation': (float(np.sqrt(np.mean(error[early] ** 2)))
+                                   if early.any() else None),
                 'rms_validation': (float(np.sqrt(np.mean(error[later] ** 2)))
                                    if later.any() else None),
                 'whiteness_validation': (None if _error_test(error[later], args) is None
