@@ -16,9 +16,8 @@
 
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from std_msgs.msg import Float64
-
 from servo_ident.nodes import common
+from std_msgs.msg import Float64
 
 SPECS = (
     common.ParamSpec('gain', 1.0, 'A gain.', low=0.0, high=10.0),
