@@ -21,8 +21,6 @@ forgetting in the form of Bobal et al., *Digital Self-tuning Controllers* (2005)
 
 import math
 
-import numpy as np
-
 from servo_ident.estimation.base import check_choice, check_float, Estimator
 from servo_ident.estimation.regressor import ArxStructure
 
@@ -148,10 +146,7 @@ class AWRLS(Estimator):
 
     def _adapt(self, z, y):
         """Apply one step of section 4 in the configured order and formula."""
-        g = self._g
-        np.dot(self._P, z, out=g)
-        xi = float(np.dot(z, g))
-        e = y - float(np.dot(z, self._theta))
+        xi, e = self._project(z, y)
         if not (math.isfinite(xi) and math.isfinite(e) and xi >= 0.0):
             return None
         opx = 1.0 + xi

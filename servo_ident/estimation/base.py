@@ -375,6 +375,12 @@ class Estimator:
                 self._n_bound += 1
         return r
 
+    def _project(self, z, y: float) -> Tuple[float, float]:
+        """Set ``g = P z``; return ``xi = z' g`` and the a-priori error ``y - z' theta``."""
+        g = self._g
+        np.dot(self._P, z, out=g)
+        return float(np.dot(z, g)), y - float(np.dot(z, self._theta))
+
     def _commit(self, s: float, c: Optional[float], lam: float = 1.0,
                 q=None) -> bool:
         """

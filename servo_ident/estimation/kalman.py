@@ -17,8 +17,6 @@
 import math
 import numbers
 
-import numpy as np
-
 from servo_ident.estimation.base import check_float, check_vector, Estimator
 from servo_ident.estimation.regressor import ArxStructure
 
@@ -59,10 +57,7 @@ class KalmanRW(Estimator):
 
     def _adapt(self, z, y):
         """Apply the Kalman step of section 5."""
-        g = self._g
-        np.dot(self._P, z, out=g)
-        xi = float(np.dot(z, g))
-        e = y - float(np.dot(z, self._theta))
+        xi, e = self._project(z, y)
         den = self._r2 + xi
         if not (math.isfinite(xi) and math.isfinite(e) and den > 0.0):
             return None

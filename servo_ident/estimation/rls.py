@@ -16,8 +16,6 @@
 
 import math
 
-import numpy as np
-
 from servo_ident.estimation.base import check_float, Estimator
 from servo_ident.estimation.regressor import ArxStructure
 
@@ -69,10 +67,7 @@ class RLS(Estimator):
 
     def _adapt(self, z, y):
         """Apply the section-2 step with the factor returned by :meth:`_next_lam`."""
-        g = self._g
-        np.dot(self._P, z, out=g)
-        xi = float(np.dot(z, g))
-        e = y - float(np.dot(z, self._theta))
+        xi, e = self._project(z, y)
         lam = self._next_lam()
         den = lam + xi
         if not (math.isfinite(xi) and math.isfinite(e) and den > 0.0):
