@@ -46,7 +46,6 @@ setup(
     maintainer_email='servo_ident@example.com',
     description='On-line ARX identification and MIAC of an electro-hydraulic servo drive.',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'servo-ident = servo_ident.cli:main',

@@ -20,5 +20,16 @@ if [ ! -x .venv/bin/python ]; then
 fi
 reqs=(-r requirements-ros.txt)
 [ "${1:-}" = "--dev" ] && reqs+=(-r requirements-dev.txt)
-.venv/bin/python -m pip install -q --disable-pip-version-check "${reqs[@]}"
-.venv/bin/python -m pip install -q --disable-pip-version-check -e .
+# Skip pip when nothing that decides the install changed since the last successful run.
+stamp=.venv/.servo_ident-setup${1:+-dev}
+want=$(cat setup.py setup.cfg package.xml requirements-*.txt | sha256sum | cut -d' ' -f1)
+if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && [ -x .venv/bin/servo-ident ]; then
+  exit 0
+fi
+log=$(mktemp)
+if ! { .venv/bin/python -m pip install -q --disable-pip-version-check "${reqs[@]}" &&
+       .venv/bin/python -m pip install -q --disable-pip-version-check -e . ; } >"$log" 2>&1; then
+  cat "$log" >&2; rm -f "$log"; echo "setup_venv: pip install failed" >&2; exit 1
+fi
+rm -f "$log"
+echo "$want" > "$stamp"
