@@ -59,6 +59,15 @@ class AWRLS(Estimator):
     factor of section 2. The reported ``lam`` of an update is the ``phi`` computed at that
     sample.
 
+    Behaviour to expect (measured on white-input ARX(3) data): the factor settles where the
+    information gained along ``z`` balances the information forgotten, ``eps ~ 0`` with
+    ``xi ~ (1 - phi) / phi`` and ``phi ~ 0.35``, whatever the noise level, because ``eta``
+    normalises the error by its own running mean square. The memory per direction is then
+    short (``nu = phi / (1 - phi)``, below one sample): the estimator re-converges within
+    tens of samples after a parameter jump, but its parameter error in steady state was
+    about five times the noise standard deviation, far above that of RLS with
+    ``lambda = 1``.
+
     Parameters
     ----------
     structure : ArxStructure
