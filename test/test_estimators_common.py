@@ -44,6 +44,14 @@ def build(method, **extra):
     return make_estimator(method, STRUCTURE, p0=100.0, **{**OPTIONS[method], **extra})
 
 
+def warm_twins(method, u, y, n_warm):
+    """Return two estimators of ``method`` that have both seen the first n_warm samples."""
+    pair = build(method), build(method)
+    for est in pair:
+        run_batch(est, u[:n_warm], y[:n_warm])
+    return pair
+
+
 def state_without_counters(est):
     state = est.state_dict()
     state.pop('counters')
@@ -117,9 +125,7 @@ def test_first_update_index_and_run_batch_equals_update_loop(method):
 @pytest.mark.parametrize('method', METHODS)
 def test_error_is_a_priori_and_step_equals_update(method):
     u, y = data(200, seed=2)
-    est, twin = build(method), build(method)
-    run_batch(est, u[:100], y[:100])
-    run_batch(twin, u[:100], y[:100])
+    est, twin = warm_twins(method, u, y, 100)
     for ui, yi in zip(u[100:], y[100:]):
         z = est.regressor()
         predicted = float(z @ est.theta)
@@ -133,9 +139,7 @@ def test_error_is_a_priori_and_step_equals_update(method):
 @pytest.mark.parametrize('method', METHODS)
 def test_non_finite_samples_are_rejected_without_trace(method):
     u, y = data(400, seed=3)
-    est, twin = build(method), build(method)
-    run_batch(est, u[:150], y[:150])
-    run_batch(twin, u[:150], y[:150])
+    est, twin = warm_twins(method, u, y, 150)
     before = state_without_counters(est)
     k_before = est.k
     for bad in ((np.nan, 0.1), (0.2, np.inf), (-np.inf, np.nan), (0.3, -np.inf)):
