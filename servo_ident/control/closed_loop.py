@@ -38,9 +38,22 @@ _DIFF = np.array([1.0, -1.0])
 
 def characteristic_polynomial(model: ArxModel, q: Sequence[float],
                               r: Sequence[float] = (1.0,)) -> np.ndarray:
-    """Return ``A (1 - z^-1) R~ + z^-d B Q`` (ascending powers of ``z^-1``)."""
-    ar = np.convolve(np.convolve(model.a, _DIFF), np.asarray(r, dtype=float))
-    bq = np.convolve(model.bd, np.asarray(q, dtype=float))
+    """
+    Return ``A (1 - z^-1) R~ + z^-d B Q`` (ascending powers of ``z^-1``).
+
+    A controller without integral action has ``Q(1) = 0``, i.e. ``Q = (1 - z^-1) Q'``; the
+    common factor is cancelled and ``A R~ + z^-d B Q'`` returned. The cancelled root
+    ``z = 1`` is the constant offset of a velocity-form P or PD controller's output, a mode
+    that never grows; counting it would put every such controller on the unit circle.
+    """
+    q = np.asarray(q, dtype=float)
+    r = np.asarray(r, dtype=float)
+    if q.size > 1 and abs(q.sum()) <= 1e-12 * np.abs(q).sum():
+        ar = np.convolve(model.a, r)
+        bq = np.convolve(model.bd, np.cumsum(q)[:-1])
+    else:
+        ar = np.convolve(np.convolve(model.a, _DIFF), r)
+        bq = np.convolve(model.bd, q)
     return poly_add(ar, bq)
 
 

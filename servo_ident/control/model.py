@@ -68,13 +68,26 @@ class ArxModel:
     __slots__ = ('structure', 'T0', 'theta', 'a', 'b', 'bd', '_poles', '_zeros')
 
     def __init__(self, theta, na: int, nb: int, d: int = 0, T0: float = 1e-3) -> None:
-        structure = ArxStructure(na=na, nb=nb, d=d)
-        T0 = check_float('T0', T0, low=0.0)
+        self._build(ArxStructure(na=na, nb=nb, d=d), check_float('T0', T0, low=0.0), theta)
+
+    @classmethod
+    def from_structure(cls, structure: ArxStructure, T0: float, theta) -> 'ArxModel':
+        """
+        Return the model of ``theta`` for an already validated structure and sample time.
+
+        The per-cycle constructor: ``theta`` is still checked (length, finite), ``structure``
+        and ``T0`` are taken as they are.
+        """
+        model = cls.__new__(cls)
+        model._build(structure, T0, theta)
+        return model
+
+    def _build(self, structure: ArxStructure, T0: float, theta) -> None:
+        na, nb, d = structure.na, structure.nb, structure.d
         th = np.array(theta, dtype=float).ravel()
-        if th.shape != (structure.n_params,):
-            raise ValueError(f'theta must have na + nb = {structure.n_params} elements, '
-                             f'got {th.size}')
-        if not np.all(np.isfinite(th)):
+        if th.size != na + nb:
+            raise ValueError(f'theta must have na + nb = {na + nb} elements, got {th.size}')
+        if not all(map(math.isfinite, th.tolist())):
             raise ValueError(f'theta must be finite, got {th.tolist()}')
         th.setflags(write=False)
         a = np.empty(na + 1)
@@ -189,13 +202,11 @@ class ArxModel:
         ``1 - z^-1`` of an integrating controller: ``A (1 - z^-1)`` and ``B`` share a root
         there exactly when ``B(1) = 0``). ``inf`` when there are no finite zeros.
         """
-        poles = self.poles
+        poles = self.poles.tolist()
         if include_integrator:
-            poles = np.append(poles, 1.0)
-        zeros = self.zeros
-        if zeros.size == 0 or poles.size == 0:
-            return math.inf
-        return float(np.min(np.abs(poles[:, None] - zeros[None, :])))
+            poles.append(1.0)
+        zeros = self.zeros.tolist()
+        return min((abs(p - z) for p in poles for z in zeros), default=math.inf)
 
     def pole_frequencies(self):
         """
@@ -222,5 +233,4 @@ class ArxModel:
 
     def with_theta(self, theta) -> 'ArxModel':
         """Return a model of the same structure and sample time with new parameters."""
-        s = self.structure
-        return ArxModel(theta, s.na, s.nb, s.d, self.T0)
+        return ArxModel.from_structure(self.structure, self.T0, theta)

@@ -128,29 +128,51 @@ def desired_poles(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float 
     return polys, roots
 
 
-def _shifted(p: np.ndarray, shift: int, n: int) -> np.ndarray:
-    """Return ``z^-shift p`` as rows 1..n (the z^0 row is always fixed by monicity)."""
-    col = np.zeros(n + 1)
-    m = min(p.size, n + 1 - shift)
-    col[shift:shift + m] = p[:m]
-    return col[1:]
+def _sylvester(blocks, n: int) -> np.ndarray:
+    """
+    Return the (n, len(blocks)) matrix of rows 1..n of the shifted polynomials.
+
+    ``blocks`` holds ``(polynomial, shift, sign)`` per unknown: its column is
+    ``sign z^-shift polynomial`` (the ``z^0`` row is fixed by monicity and left out).
+    """
+    M = np.zeros((n + 1, len(blocks)))
+    for col, (p, shift, sign) in enumerate(blocks):
+        m = min(p.size, n + 1 - shift)
+        M[shift:shift + m, col] = p[:m] if sign > 0 else -p[:m]
+    return M[1:]
 
 
-def _solve(columns, rhs: np.ndarray, cond_max: float) -> np.ndarray:
-    """Solve the column-scaled square system; refuse it when ill-conditioned."""
-    M = np.column_stack(columns)
-    scale = np.linalg.norm(M, axis=0)
-    if np.any(scale == 0.0):
+def _rows(p: np.ndarray, n: int) -> np.ndarray:
+    """Return coefficients 1..n of ``p`` (zero-padded)."""
+    out = np.zeros(n)
+    m = min(p.size - 1, n)
+    out[:m] = p[1:m + 1]
+    return out
+
+
+def _solve(M: np.ndarray, rhs: np.ndarray, cond_max: float) -> np.ndarray:
+    """Solve the column-scaled square system by SVD; refuse it when ill-conditioned."""
+    scale = np.sqrt((M * M).sum(axis=0))
+    if not np.all(scale > 0.0):
         raise DesignRejected(RULE, 'Sylvester matrix has a zero column (B = 0?)')
     Ms = M / scale
-    cond = np.linalg.cond(Ms)
+    u, sv, vt = np.linalg.svd(Ms)
+    cond = sv[0] / sv[-1] if sv[-1] > 0.0 else math.inf
     if not cond <= cond_max:
         raise DesignRejected(RULE, f'Sylvester matrix ill-conditioned (cond {cond:.3g} > '
                                    f'{cond_max:.3g}): A and B nearly share a root')
-    x = np.linalg.solve(Ms, rhs) / scale
+    x = (vt.T @ ((u.T @ rhs) / sv)) / scale
     if not np.all(np.isfinite(x)):
         raise DesignRejected(RULE, 'Diophantine solution is not finite')
     return x
+
+
+def _monic(tail: np.ndarray, length: int) -> np.ndarray:
+    """Return ``[1, tail..]`` zero-padded to ``length``."""
+    out = np.zeros(max(length, tail.size + 1))
+    out[0] = 1.0
+    out[1:tail.size + 1] = tail
+    return out
 
 
 def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float = DEFAULT_ZETA,
@@ -240,26 +262,25 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
 
     ad = np.convolve(model.a, _DIFF)
     bd = model.bd
+    rhs = _rows(dpoly, n) - _rows(ad, n)
     if n_place == n:                     # exact: R~ of degree nb + d - 1, Q of degree na
         nr, nq = nr_min, nq_min
-        columns = ([_shifted(ad, j, n) for j in range(1, nr + 1)]
-                   + [_shifted(bd, i, n) for i in range(nq + 1)])
-        x = _solve(columns, _shifted(dpoly, 0, n) - _shifted(ad, 0, n), cond_max)
-        r = np.r_[1.0, x[:nr]]
+        blocks = [(ad, j, 1) for j in range(1, nr + 1)] + [(bd, i, 1) for i in range(nq + 1)]
+        x = _solve(_sylvester(blocks, n), rhs, cond_max)
+        pid = structure == 'pid'
+        r = _monic(x[:nr], 2 if pid else 0)
         q = x[nr:]
-        if structure == 'pid':
-            r = np.r_[r, np.zeros(2 - r.size)]
-            q = np.r_[q, np.zeros(3 - q.size)]
+        if pid and q.size < 3:
+            q = np.concatenate([q, np.zeros(3 - q.size)])
         all_poles = placed
     else:                                # PID on a higher-order model: 4 placed, rest free
         nf = n - 4
-        d4 = np.r_[dpoly, np.zeros(5 - dpoly.size)]
-        columns = ([_shifted(ad, 1, n)] + [_shifted(bd, i, n) for i in range(3)]
-                   + [-_shifted(d4, j, n) for j in range(1, nf + 1)])
-        x = _solve(columns, _shifted(d4, 0, n) - _shifted(ad, 0, n), cond_max)
-        r = np.r_[1.0, x[0]]
+        blocks = ([(ad, 1, 1)] + [(bd, i, 1) for i in range(3)]
+                  + [(dpoly, j, -1) for j in range(1, nf + 1)])
+        x = _solve(_sylvester(blocks, n), rhs, cond_max)
+        r = _monic(x[:1], 2)
         q = x[1:4]
-        free = poly_roots(np.r_[1.0, x[4:]])
+        free = poly_roots(_monic(x[4:], 0))
         all_poles = np.concatenate([placed, free])
         note = (f'PID structure on na={na}, nb={nb}, d={d}: 4 poles placed, {nf} free at '
                 + ', '.join(f'{v:.4g}' for v in free))

@@ -21,6 +21,7 @@ is ``numpy.roots`` without its generality: the companion matrix of a degree-3 to
 polynomial is built from a cached shift matrix, about half the cost of ``numpy.roots``.
 """
 
+import cmath
 from functools import lru_cache
 
 import numpy as np
@@ -50,15 +51,21 @@ def poly_roots(p) -> np.ndarray:
     exactly. A constant (or empty) polynomial has no roots.
     """
     p = np.asarray(p, dtype=float)
-    nz = np.flatnonzero(p)
-    if nz.size == 0:
-        return np.empty(0, dtype=complex)
-    first, last = nz[0], nz[-1]
-    origin = p.size - 1 - last
-    core = p[first:last + 1]
+    if p.size and p[0] != 0.0 and p[-1] != 0.0:       # the common case: nothing to trim
+        core, origin = p, 0
+    else:
+        nz = np.flatnonzero(p)
+        if nz.size == 0:
+            return np.empty(0, dtype=complex)
+        first, last = nz[0], nz[-1]
+        origin = p.size - 1 - last
+        core = p[first:last + 1]
     n = core.size - 1
     if n == 0:
         return np.zeros(origin, dtype=complex)
+    if n <= 2:
+        roots = np.array(_small_roots(core.tolist()), dtype=complex)
+        return np.concatenate([roots, np.zeros(origin, dtype=complex)]) if origin else roots
     c = _shift(n).copy()
     c[0] = core[1:]
     c[0] /= -core[0]
@@ -66,3 +73,17 @@ def poly_roots(p) -> np.ndarray:
     if origin:
         roots = np.concatenate([roots, np.zeros(origin, dtype=complex)])
     return roots
+
+
+def _small_roots(p):
+    """Return the roots of a degree-1 or degree-2 polynomial ``p`` (list, p[0] != 0)."""
+    if len(p) == 2:
+        return [-p[1] / p[0]]
+    a, b, c = p
+    disc = cmath.sqrt(b * b - 4.0 * a * c)
+    if b.real * disc.real + b.imag * disc.imag < 0.0:     # pick the sign that adds
+        disc = -disc
+    q = -0.5 * (b + disc)
+    if q == 0:
+        return [0j, 0j]
+    return [q / a, c / q]
