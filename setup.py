@@ -50,6 +50,7 @@ setup(
         'console_scripts': [
             'servo-ident = servo_ident.cli:main',
             'identifier = servo_ident.nodes.identifier:main',
+            'plant = servo_ident.nodes.plant:main',
         ],
     },
 )
