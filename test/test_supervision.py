@@ -255,7 +255,8 @@ def test_fall_back_to_safe_gains_when_the_held_ones_are_predicted_unstable():
     sup.set_rule('dahlin')                                # refuses: no new candidate
     d = sup.step(louder.theta, HEALTHY)
     assert d.reason.startswith('rejected: dahlin: integrating model')
-    assert 'held gains predicted outside the radius (1.14' in d.reason
+    assert (f'held gains predicted outside the radius ({spectral_radius(louder, held):.4f})'
+            in d.reason)
     assert d.reason.endswith('falling back to the safe gains')
     assert d.design is SAFE and d.source == 'safe'
     assert d.radius == pytest.approx(spectral_radius(louder, SAFE))

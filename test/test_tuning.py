@@ -291,7 +291,7 @@ def test_pole_placement_defaults_are_robust_on_the_cylinder(zeta):
     model = cylinder(zeta)
     des = pole_placement(model)
     gm, pm, sm = margins(model, des)
-    assert gm > 3.5 and pm > 45.0 and sm > 0.7
+    assert gm > 5.0 and pm > 55.0 and sm > 0.8
     for changed in (cylinder(zeta, w=W_H / math.sqrt(3)), cylinder(zeta, k=K_V * math.sqrt(0.4))):
         poles, _ = oracle_loop(changed, des)
         assert np.max(np.abs(poles)) < 1.0
@@ -317,6 +317,27 @@ def test_pole_placement_general_structures_with_explicit_poles(na, nb, d):
     # and with the default targets (dominant pair, rest at the origin)
     des = pole_placement(model, omega=8.0, zeta=0.85)
     assert_poles_land(model, des, pair_roots(8.0, 0.85, 0.01))
+
+
+def test_pole_placement_nyquist_zero():
+    model = cylinder(0.05)
+    plain = pole_placement(model)
+    rolled = pole_placement(model, nyquist_zero=True)
+    assert len(rolled.r) == len(plain.r) + 1 and len(rolled.q) == len(plain.q) + 1
+    q = np.array(rolled.q)
+    assert abs(np.sum(q * (-1.0) ** np.arange(q.size))) < 1e-9 * np.abs(q).sum()   # Q(-1) = 0
+    w_r, _ = model.pole_frequencies()
+    assert_poles_land(model, rolled, np.r_[pair_roots(DEFAULT_OMEGA, DEFAULT_ZETA, T0),
+                                           pair_roots(w_r[0], DEFAULT_RESONANCE_ZETA, T0)])
+    # the controller's high-frequency gain drops (python-control evaluates |C| to Nyquist)
+    w = np.linspace(1.0, math.pi / T0, 20000)
+    z = np.exp(1j * w * T0)
+    assert (np.max(np.abs(controller_tf(rolled)(z)))
+            < 0.5 * np.max(np.abs(controller_tf(plain)(z))))
+    gm, _, sm = margins(model, rolled)
+    assert gm > 4.0 and sm > 0.75
+    with pytest.raises(ValueError, match='nyquist_zero needs'):
+        pole_placement(model, nyquist_zero=True, structure='pid')
 
 
 def test_pole_placement_pid_structure_on_arx3_places_four_and_reports_the_rest():

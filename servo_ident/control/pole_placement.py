@@ -37,14 +37,21 @@ Desired poles (all in the z-plane; the closed loop has exactly these):
    ``d2``; default 2 pi 5 rad/s and 0.9);
 2. every lightly damped open-loop pair of ``A`` faster than ``omega`` (the hydraulic
    resonance, ~59 Hz, zeta ~0.02-0.1) is kept at its natural frequency with its damping
-   raised to ``resonance_zeta`` (default 0.3); better damped fast pairs stay where they are.
+   raised to ``resonance_zeta`` (default 0.2); better damped fast pairs stay where they are.
    Moving the resonance to the origin instead, as the plain rule would, leaves a gain margin
-   of 1.5 and a modulus margin of 0.3 on the ARX(3) of the cylinder, against about 5 and
-   0.78 this way (test_tuning.py asserts the margins and the survival of plant.md's mass
-   and supply-pressure changes);
+   of 1.5 and a modulus margin of 0.3 on the ARX(3) of the cylinder, against about 6-7 and
+   0.8 this way. A higher ``resonance_zeta`` buys robustness of frozen gains to a lower
+   resonance (mass x3) with more high-frequency controller gain (noise), a lower one the
+   reverse; test_tuning.py asserts the margins and the survival of plant.md's mass and
+   supply-pressure changes;
 3. the rest at the origin.
 
 ``poles=[..]`` replaces 1 and 2 by an explicit list (conjugate pairs complete).
+
+``nyquist_zero=True`` (minimal structure only) fixes the factor ``1 + z^-1`` in ``Q``: the
+controller's gain vanishes at the Nyquist frequency, ``R~`` grows by one degree and one more
+pole goes to the origin. On the cylinder it cuts the noise gain from position to command
+about 2.5 times for about 15 % of the gain margin.
 
 Refusals (:class:`DesignRejected`): ``A (1 - z^-1)`` and ``z^-d B`` nearly share a root (the
 Sylvester matrix is then singular: a common factor can be neither moved nor placed), or the
@@ -66,11 +73,12 @@ RULE = 'pole_placement'
 STRUCTURES = ('minimal', 'pid')
 DEFAULT_OMEGA = 2.0 * math.pi * 5.0
 DEFAULT_ZETA = 0.9
-DEFAULT_RESONANCE_ZETA = 0.3
+DEFAULT_RESONANCE_ZETA = 0.2
 DEFAULT_COND_MAX = 1e8
 DEFAULT_COMMON_FACTOR_TOL = 1e-3
 
 _DIFF = np.array([1.0, -1.0])
+_SUM = np.array([1.0, 1.0])
 
 
 def pair_polynomial(omega: float, zeta: float, T0: float) -> np.ndarray:
@@ -178,7 +186,7 @@ def _monic(tail: np.ndarray, length: int) -> np.ndarray:
 def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float = DEFAULT_ZETA,
                    resonance_zeta: Optional[float] = DEFAULT_RESONANCE_ZETA,
                    poles: Optional[Sequence[complex]] = None, structure: str = 'minimal',
-                   cond_max: float = DEFAULT_COND_MAX,
+                   nyquist_zero: bool = False, cond_max: float = DEFAULT_COND_MAX,
                    common_factor_tol: float = DEFAULT_COMMON_FACTOR_TOL) -> Design:
     """
     Return the pole-placement design (module docstring) for ``model``.
@@ -196,6 +204,8 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
         Explicit placed poles instead of ``omega``, ``zeta``, ``resonance_zeta``.
     structure : str
         ``'minimal'`` or ``'pid'``.
+    nyquist_zero : bool
+        Fix the factor ``1 + z^-1`` in ``Q`` (minimal structure only).
     cond_max : float
         Largest accepted condition number of the column-scaled Sylvester matrix.
     common_factor_tol : float
@@ -214,11 +224,15 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
     if resonance_zeta is not None:
         resonance_zeta = check_float('resonance_zeta', resonance_zeta, low=0.0)
     check_choice('structure', structure, STRUCTURES)
+    if nyquist_zero not in (True, False):
+        raise ValueError(f'nyquist_zero must be True or False, got {nyquist_zero!r}')
+    if nyquist_zero and structure != 'minimal':
+        raise ValueError('nyquist_zero needs structure=\'minimal\'')
     cond_max = check_float('cond_max', cond_max, low=1.0)
     common_factor_tol = check_float('common_factor_tol', common_factor_tol, low=0.0,
                                     low_open=False)
     targets = {'omega': omega, 'zeta': zeta, 'resonance_zeta': resonance_zeta,
-               'structure': structure}
+               'structure': structure, 'nyquist_zero': nyquist_zero}
 
     dist = model.common_factor_distance(include_integrator=True)
     if dist < common_factor_tol:
@@ -226,8 +240,9 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
                                    f'{dist:.3g} < {common_factor_tol:.3g})')
 
     na, nb, d = model.na, model.nb, model.d
-    n_min = na + nb + d
-    nr_min, nq_min = nb + d - 1, na
+    fixed = 1 if nyquist_zero else 0
+    n_min = na + nb + d + fixed
+    nr_min, nq_min = nb + d - 1 + fixed, na
     pid_is_minimal = nr_min <= 1 and nq_min <= 2
     if structure == 'pid' and not pid_is_minimal:
         n_place = 4
@@ -261,7 +276,7 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
     placed = np.concatenate([placed, np.zeros(n_place - placed.size)])
 
     ad = np.convolve(model.a, _DIFF)
-    bd = model.bd
+    bd = np.convolve(model.bd, _SUM) if nyquist_zero else model.bd
     rhs = _rows(dpoly, n) - _rows(ad, n)
     if n_place == n:                     # exact: R~ of degree nb + d - 1, Q of degree na
         nr, nq = nr_min, nq_min
@@ -269,7 +284,7 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
         x = _solve(_sylvester(blocks, n), rhs, cond_max)
         pid = structure == 'pid'
         r = _monic(x[:nr], 2 if pid else 0)
-        q = x[nr:]
+        q = np.convolve(x[nr:], _SUM) if nyquist_zero else x[nr:]
         if pid and q.size < 3:
             q = np.concatenate([q, np.zeros(3 - q.size)])
         all_poles = placed
