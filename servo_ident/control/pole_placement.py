@@ -227,7 +227,7 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
     if nyquist_zero not in (True, False):
         raise ValueError(f'nyquist_zero must be True or False, got {nyquist_zero!r}')
     if nyquist_zero and structure != 'minimal':
-        raise ValueError('nyquist_zero needs structure=\'minimal\'')
+        raise ValueError("nyquist_zero needs structure='minimal'")
     cond_max = check_float('cond_max', cond_max, low=1.0)
     common_factor_tol = check_float('common_factor_tol', common_factor_tol, low=0.0,
                                     low_open=False)
