@@ -19,7 +19,10 @@ Run: ``.venv/bin/python bench/bench_estimators.py [--samples N] [--repeats R] [-
 Each estimator is timed through ``est.update(u, y)`` (the node's path, one Update object per
 sample) and through ``run_batch`` (the offline path). The baseline is the textbook loop a
 user would write: regressor by slicing, ``P @ z``, ``np.outer``, new arrays every sample and
-``0.5 (P + P')``. The table gives the median over the repeats.
+``0.5 (P + P')``. The table gives the median over the repeats, which go round-robin over
+all timed runs so that a change in machine load affects every row alike; times are CPU
+times of this process (``time.process_time``), which other load on a shared machine
+disturbs less than wall time.
 """
 
 import argparse
@@ -49,13 +52,15 @@ def naive_rls(u: np.ndarray, y: np.ndarray, na: int, nb: int, lam: float = 1.0,
     return theta
 
 
-def _median_time(fn, repeats: int) -> float:
-    times = []
+def _median_times(jobs: dict, repeats: int) -> dict:
+    """Return the median CPU time of each job; the repeats go round-robin over the jobs."""
+    times = {name: [] for name in jobs}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        for name, fn in jobs.items():
+            t0 = time.process_time()
+            fn()
+            times[name].append(time.process_time() - t0)
+    return {name: statistics.median(ts) for name, ts in times.items()}
 
 
 def main() -> None:
@@ -81,13 +86,14 @@ def main() -> None:
         for ui, yi in zip(u_list, y_list):
             update(ui, yi)
 
-    base = _median_time(lambda: naive_rls(u, y, n, n), args.repeats) / n_updates
-    rows = [('naive numpy RLS (baseline)', base, None)]
+    jobs = {('naive', None): lambda: naive_rls(u, y, n, n)}
     for method in METHODS:
-        t_update = _median_time(lambda: run_updates(method), args.repeats) / n_updates
-        t_batch = _median_time(lambda: run_batch(make_estimator(method, structure), u, y),
-                               args.repeats) / n_updates
-        rows.append((method, t_update, t_batch))
+        jobs[(method, 'update')] = lambda m=method: run_updates(m)
+        jobs[(method, 'batch')] = lambda m=method: run_batch(make_estimator(m, structure), u, y)
+    t = {key: value / n_updates for key, value in _median_times(jobs, args.repeats).items()}
+    base = t[('naive', None)]
+    rows = [('naive numpy RLS (baseline)', base, None)]
+    rows += [(method, t[(method, 'update')], t[(method, 'batch')]) for method in METHODS]
 
     print(f'ARX({n},{n}), {structure.n_params} parameters, {args.samples} samples, '
           f'median of {args.repeats}')

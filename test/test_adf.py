@@ -225,3 +225,15 @@ def test_zero_regressor_skips_covariance_update():
     assert error == 0.5 and lam == 1.0                  # xi = 0: phi = 1, nothing to forget
     np.testing.assert_array_equal(est.P, before)
     np.testing.assert_array_equal(est.theta, [0.0, 0.0])
+
+
+def test_zero_eps_keeps_covariance():
+    """With xi = (1 - phi) / phi, eps = 0: theta moves, no information is added or lost."""
+    est = AWRLS(ArxStructure(na=1, nb=1), p0=1.0)
+    state = est.state_dict()
+    state['method_state'] = {'phi': 0.5, 'Lam': 0.001, 'nu': 1e-6}
+    est.load_state(state)
+    lam, error = est.step([1.0, 0.0], 1.0)                # xi = 1
+    assert error == 1.0
+    np.testing.assert_array_equal(est.theta, [0.5, 0.0])  # g e / (1 + xi)
+    np.testing.assert_array_equal(est.P, np.eye(2))

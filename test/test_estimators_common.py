@@ -128,8 +128,8 @@ def test_error_is_a_priori_and_step_equals_update(method):
     est, twin = warm_twins(method, u, y, 100)
     for ui, yi in zip(u[100:], y[100:]):
         z = est.regressor()
-        predicted = float(z @ est.theta)
-        assert est.predict() == predicted and est.predict(z) == predicted
+        predicted = est.predict()
+        assert predicted == est.predict(z) == pytest.approx(z @ est.theta, rel=1e-14)
         lam, error = twin.step(z, yi)
         upd = est.update(ui, yi)
         assert upd.error == error == yi - predicted and upd.lam == lam

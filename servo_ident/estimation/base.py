@@ -21,11 +21,14 @@ bound of section 2, the counters and the JSON state. A subclass supplies one met
 ``_adapt(z, y)``, the update of its section, plus its forgetting state.
 
 The per-sample path works on preallocated arrays. ``theta`` and ``P`` are views into one
-state buffer; a candidate update is computed into a scratch buffer of the same layout, checked
-for finiteness with a single reduction and committed with a single copy, so a rejected update
-leaves the state bit-identical. The rank-one covariance update ``P - c g g'`` is formed as
-``(g_i g_j) c``, which is exactly symmetric in IEEE arithmetic, so ``P`` stays exactly
-symmetric without an explicit symmetrisation step.
+state buffer ``[theta; P]`` (an (n + 1) x n matrix), so one matrix-vector product gives both
+``z' theta`` and ``g = P z``, and one outer product updates both. The candidate update goes
+into a scratch buffer of the same layout, is checked for finiteness with a single reduction
+and committed with a single copy, so a rejected update leaves the state bit-identical. The
+rank-one covariance update ``P - c g g'`` is formed as ``(g_i g_j) c``, which is exactly
+symmetric in IEEE arithmetic, so ``P`` stays exactly symmetric without an explicit
+symmetrisation step. ``z' theta`` is always evaluated the same way (:meth:`_output`), so
+``predict`` and the reported errors agree to the last bit.
 """
 
 import math
@@ -189,7 +192,13 @@ class Estimator:
         self._W_theta = self._W[:n]
         self._W_P = self._W[n:].reshape(n, n)
         self._W_diag = self._W[n:][::n + 1]
-        self._g = np.zeros(n)
+        # The same buffers as (n + 1, n) matrices [theta; P]: one product gives
+        # h = [z' theta; P z], and one outer product of [a; g] with g updates theta and P.
+        self._S_rows = self._S.reshape(n + 1, n)
+        self._W_rows = self._W.reshape(n + 1, n)
+        self._h = np.zeros(n + 1)
+        self._h_col = self._h[:, None]
+        self._g = self._h[1:]
         self._g_col = self._g[:, None]
         self._g_row = self._g[None, :]
         self._frozen = False
@@ -301,10 +310,10 @@ class Estimator:
     def predict(self, z=None) -> Optional[float]:
         """Return ``z' theta``; ``z`` defaults to :meth:`regressor` (None if not full)."""
         if z is None:
-            z = self._hist.regressor()
-            if z is None:
+            if not self._hist.full:
                 return None
-        return float(np.dot(z, self._theta))
+            z = self._hist.z
+        return self._output(np.asarray(z, dtype=float))
 
     def update(self, u, y) -> Optional[Update]:
         """
@@ -358,7 +367,7 @@ class Estimator:
     def _step(self, z, y):
         """Adapt (or, frozen, only predict) with a finite pair; bookkeeping of section 6."""
         if self._frozen:
-            e = y - float(np.dot(z, self._theta))
+            e = y - self._output(z)
             if not math.isfinite(e):
                 self._n_rejected += 1
                 return None
@@ -375,32 +384,45 @@ class Estimator:
                 self._n_bound += 1
         return r
 
+    def _output(self, z) -> float:
+        """Return ``z' theta``, evaluated as everywhere else: row 0 of ``[theta; P] z``."""
+        h = self._h
+        np.dot(self._S_rows, z, out=h)
+        return h.item(0)
+
     def _project(self, z, y: float) -> Tuple[float, float]:
         """Set ``g = P z``; return ``xi = z' g`` and the a-priori error ``y - z' theta``."""
-        g = self._g
-        np.dot(self._P, z, out=g)
-        return float(np.dot(z, g)), y - float(np.dot(z, self._theta))
+        h = self._h
+        np.dot(self._S_rows, z, out=h)
+        return float(np.dot(z, self._g)), y - h.item(0)
 
     def _commit(self, s: float, c: Optional[float], lam: float = 1.0,
                 q=None) -> bool:
         """
         Form ``theta + s g`` and ``(P - c g g') / lam + Q``, check, and commit.
 
-        ``g`` must already hold ``P z``. ``c = None`` keeps ``P``. Returns False (state
-        untouched) when the candidate is not finite.
+        ``g`` must already hold ``P z`` (see :meth:`_project`). ``c = None`` or ``0`` keeps
+        ``P``. Returns False (state untouched) when the candidate is not finite.
+
+        With ``a = -s / c`` both parts are one rank-one update of ``[theta; P]``:
+        ``[theta; P] - c [a; g] g'``, whose ``P`` block ``(g_i g_j) c`` is exactly symmetric.
         """
-        W_theta = self._W_theta
-        np.multiply(self._g, s, out=W_theta)
-        np.add(W_theta, self._theta, out=W_theta)
-        W_P = self._W_P
-        if c is None:
-            np.copyto(W_P, self._P)
-        else:
-            np.multiply(self._g_col, self._g_row, out=W_P)
-            np.multiply(W_P, c, out=W_P)
-            np.subtract(self._P, W_P, out=W_P)
+        if c:
+            a = -s / c
+            if not math.isfinite(a):      # only if s / c overflows: treat as non-finite
+                return False
+            self._h[0] = a
+            W_rows = self._W_rows
+            np.multiply(self._h_col, self._g_row, out=W_rows)
+            np.multiply(W_rows, c, out=W_rows)
+            np.subtract(self._S_rows, W_rows, out=W_rows)
             if lam != 1.0:
-                np.divide(W_P, lam, out=W_P)
+                np.divide(self._W_P, lam, out=self._W_P)
+        else:                             # P is kept (AWRLS without a directional update)
+            W_theta = self._W_theta
+            np.multiply(self._g, s, out=W_theta)
+            np.add(W_theta, self._theta, out=W_theta)
+            np.copyto(self._W_P, self._P)
         if q is not None:
             np.add(self._W_diag, q, out=self._W_diag)
         if not math.isfinite(_sum(self._W)):

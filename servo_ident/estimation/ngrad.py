@@ -56,7 +56,7 @@ class NormalisedGradient(Estimator):
 
     def _adapt(self, z, y):
         """Apply the normalised-gradient step of section 5."""
-        e = y - float(np.dot(z, self._theta))
+        e = y - self._output(z)
         zz = float(np.dot(z, z))
         if not (math.isfinite(e) and math.isfinite(zz)):
             return None

@@ -95,7 +95,7 @@ class WindowLS(Estimator):
 
     def _adapt(self, z, y):
         """Slide the window by one pair and re-solve."""
-        e = y - float(np.dot(z, self._theta))
+        e = y - self._output(z)
         if not math.isfinite(e):
             return None
         A_new, b_new, T = self._A_new, self._b_new, self._T
