@@ -21,6 +21,8 @@ python-control.
 """
 
 import math
+import subprocess
+import sys
 
 import control
 import numpy as np
@@ -355,3 +357,13 @@ def test_supervisor_validation():
     with pytest.raises(ValueError, match='radius'):
         sup.configure(radius=2.0)
     assert sup.config.radius == 0.999
+
+
+def test_control_library_imports_neither_ros_nor_python_control():
+    # the per-cycle path must not reach python-control (ms per call) or ROS (issue 5)
+    code = ('import sys, servo_ident.control; '
+            'print(sorted(m for m in sys.modules if m.split(".")[0] in '
+            '("rclpy", "control", "std_msgs", "matplotlib")))')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == '[]'

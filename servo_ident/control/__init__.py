@@ -12,4 +12,34 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""PID executor, tuning rules and supervision (no ROS imports)."""
+"""
+PID executor, tuning rules and supervision (no ROS imports; tuning.md).
+
+- :class:`ArxModel`: the identified model ``A y = z^-d B u`` as a value object;
+- :class:`Design`: every controller ``(1 - z^-1) R~ u = Q e`` a rule returns,
+  :class:`DesignRejected` when a rule refuses the model;
+- :func:`design` with :data:`RULES`: the tuning rules selected by name;
+- :class:`IncrementalPid` (exact executor of any design, velocity-form anti-windup) and
+  :class:`PositionalPid` (clamps, back-calculation / conditional integration, filtered
+  derivative on measurement, bumpless gain change);
+- :class:`Supervisor` with :class:`SupervisorConfig`, :class:`Health` and :class:`Decision`:
+  the per-cycle retune guard;
+- :func:`closed_loop_poles`, :func:`spectral_radius`, :func:`jury_stable`: the cheap
+  closed-loop prediction.
+"""
+
+from servo_ident.control.closed_loop import (characteristic_polynomial, closed_loop_poles,
+                                             jury_stable, spectral_radius)
+from servo_ident.control.design import Design, DesignRejected
+from servo_ident.control.model import ArxModel
+from servo_ident.control.pid import IncrementalPid, PidState, PositionalPid
+from servo_ident.control.supervision import Decision, Health, Supervisor, SupervisorConfig
+from servo_ident.control.tuning import DEFAULT_RULE, design, rule_targets, RULES
+from servo_ident.control.ziegler_nichols import ultimate_point, UltimatePoint
+
+__all__ = [
+    'ArxModel', 'characteristic_polynomial', 'closed_loop_poles', 'Decision', 'DEFAULT_RULE',
+    'design', 'Design', 'DesignRejected', 'Health', 'IncrementalPid', 'jury_stable',
+    'PidState', 'PositionalPid', 'rule_targets', 'RULES', 'spectral_radius', 'Supervisor',
+    'SupervisorConfig', 'ultimate_point', 'UltimatePoint',
+]
