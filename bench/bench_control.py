@@ -19,8 +19,10 @@ Each cycle gets a fresh ``theta`` (the cylinder's ARX(3) at 1 ms, perturbed by 1
 relative noise as an on-line estimate is), runs :meth:`Supervisor.step` (model checks, the
 rule, the closed-loop pole guard, the rate limit) and one :class:`IncrementalPid` step with
 the decided controller. Reported in microseconds: median and 99th percentile per rule, the
-supervisor and the PID step separately; then python-control's loop (``tf``, ``feedback``,
-``poles``) and ``stability_margins`` on the same model, the calls the per-cycle path avoids.
+supervisor and the PID step separately, in wall-clock time, and the total also in the thread's
+CPU time (on a shared machine the wall-clock p99 mostly shows other processes taking the
+CPU); then python-control's loop (``tf``, ``feedback``, ``poles``) and ``stability_margins``
+on the same model, the calls the per-cycle path avoids.
 
 Run: ``.venv/bin/python bench/bench_control.py [--cycles N]``.
 """
@@ -69,7 +71,7 @@ def percentiles(samples_ns):
 
 
 def bench_rule(rule, model, cycles, rng):
-    """Return (decision counts, supervisor times, PID times, total times) in ns."""
+    """Return (accepted count, supervisor, PID, total wall and total CPU times in ns)."""
     safe = Design.from_gains(5.0, 0.0, 0.0, T0, rule='safe')
     s = model.structure
     sup = Supervisor(ArxStructure(s.na, s.nb, s.d), T0, safe,
@@ -78,11 +80,13 @@ def bench_rule(rule, model, cycles, rng):
     health = Health(excitation=1.0, trace_p=1.0)
     thetas = model.theta * (1.0 + 1e-4 * rng.standard_normal((cycles + 200, model.theta.size)))
     meas = 1e-3 * rng.standard_normal(cycles + 200)
-    t_sup, t_pid, t_all = [], [], []
+    t_sup, t_pid, t_all, t_cpu = [], [], [], []
     accepted = 0
     pid_design = safe
     clock = time.perf_counter_ns
+    cpu = time.thread_time_ns
     for k in range(cycles + 200):
+        c0 = cpu()
         t0 = clock()
         decision = sup.step(thetas[k], health)
         t1 = clock()
@@ -90,13 +94,15 @@ def bench_rule(rule, model, cycles, rng):
             pid.set_design(decision.design)
         pid.step(0.0, meas[k])
         t2 = clock()
+        c1 = cpu()
         pid_design = decision.design
         if k >= 200:
             t_sup.append(t1 - t0)
             t_pid.append(t2 - t1)
             t_all.append(t2 - t0)
+            t_cpu.append(c1 - c0)
             accepted += decision.accepted
-    return accepted, t_sup, t_pid, t_all
+    return accepted, t_sup, t_pid, t_all, t_cpu
 
 
 def bench_python_control(model, repeats):
@@ -135,16 +141,18 @@ def main(argv=None):
     cases.append(('dahlin', stable_second_order(), 'stable ARX(2)'))
     print(f'per-cycle cost over {args.cycles} cycles, microseconds (T0 = 1 ms = 1000 us)')
     header = (f'{"rule":26s} {"model":16s} {"accepted":>8s} {"sup med":>8s} {"sup p99":>8s} '
-              f'{"pid med":>8s} {"total med":>9s} {"total p99":>9s}')
+              f'{"pid med":>8s} {"total med":>9s} {"total p99":>9s} {"cpu med":>8s} '
+              f'{"cpu p99":>8s}')
     print(header)
     print('-' * len(header))
     for rule, model, label in cases:
-        acc, t_sup, t_pid, t_all = bench_rule(rule, model, args.cycles, rng)
+        acc, t_sup, t_pid, t_all, t_cpu = bench_rule(rule, model, args.cycles, rng)
         s_med, s_99 = percentiles(t_sup)
         p_med, _ = percentiles(t_pid)
         a_med, a_99 = percentiles(t_all)
+        c_med, c_99 = percentiles(t_cpu)
         print(f'{rule:26s} {label:16s} {acc / args.cycles:8.0%} {s_med:8.1f} {s_99:8.1f} '
-              f'{p_med:8.1f} {a_med:9.1f} {a_99:9.1f}')
+              f'{p_med:8.1f} {a_med:9.1f} {a_99:9.1f} {c_med:8.1f} {c_99:8.1f}')
     t_loop, t_margin = bench_python_control(cyl, args.repeats)
     l_med, l_99 = percentiles(t_loop)
     m_med, m_99 = percentiles(t_margin)
