@@ -23,12 +23,14 @@ sample, restarting at every sample instant, with the very right-hand side ``dyna
 import math
 
 import numpy as np
+import pytest
 from scipy.integrate import solve_ivp
 
 from servo_ident.plant import dac_output, dynamics, initial_state, PlantParams, rk4_run_fast
 from servo_ident.plant import layout as L
 
 
+@pytest.mark.slow  # ~40 000 Radau steps in scipy's Python implementation: 10-20 s
 def test_rk4_matches_radau_over_two_seconds_of_a_1hz_command():
     p = PlantParams()
     ts = p.sample_time

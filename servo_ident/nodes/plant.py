@@ -309,7 +309,7 @@ class Plant(Node):
                                       throttle_duration_sec=5.0)
             backlog = MAX_CATCH_UP
         for _ in range(backlog):
-            if self._stand.k > 0 and not self._fresh and not self.watchdog_active:
+            if self.n_commands and not self._fresh and not self.watchdog_active:
                 self.n_late += 1
             self._fresh = False
             self._step(self._held_command())

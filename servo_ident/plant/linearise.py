@@ -31,7 +31,6 @@ from dataclasses import dataclass
 from typing import Optional, Tuple
 
 import numpy as np
-from scipy import optimize, signal
 
 from servo_ident.plant import layout as L
 from servo_ident.plant.dynamics import dynamics
@@ -62,6 +61,7 @@ class LinearModel:
         """Return the zero-order-hold equivalent ``(ad, bd, cd, dd)`` at sample time ``ts``."""
         if not ts > 0.0:
             raise ValueError(f'sample time must be positive, got {ts!r}')
+        from scipy import signal  # imported here: scipy.signal costs ~1 s at start-up
         ad, bd, cd, dd, _ = signal.cont2discrete((self.a, self.b, self.c, self.d), ts,
                                                  method='zoh')
         return ad, bd, cd, dd
@@ -124,6 +124,7 @@ def operating_point(params: PlantParams,
         x_op[L.S], x_op[L.P_A], x_op[L.P_B] = u, p_a, p_b
         return x_op, u
 
+    from scipy import optimize  # imported here, like scipy.signal above
     scale = np.array([max(abs(u), 1e-6), p_s, p_s])
 
     def residual(z: np.ndarray) -> np.ndarray:
