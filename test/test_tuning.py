@@ -145,6 +145,53 @@ def second_order(zeta=0.7, wn=50.0, Ts=0.005):
     return arx(control.c2d(G, Ts, 'zoh'))
 
 
+# ------------------------------------------------------------------------- the model
+
+def test_arx_model_matches_python_control():
+    model = second_order(0.4, 60.0, 0.005)
+    Gd = plant_tf(model)
+    assert_allclose(np.sort_complex(model.poles), np.sort_complex(Gd.poles()), atol=1e-12)
+    oracle_zeros = Gd.zeros()
+    assert_allclose(np.sort_complex(model.zeros),
+                    np.sort_complex(oracle_zeros[np.abs(oracle_zeros) > 1e-9]), atol=1e-12)
+    assert model.dc_gain == pytest.approx(float(np.real(control.dcgain(Gd))), rel=1e-12)
+    w = np.array([1.0, 30.0, 300.0])
+    assert_allclose(model.frequency_response(w), Gd(np.exp(1j * w * model.T0)), rtol=1e-12)
+    w_p, z_p = model.pole_frequencies()
+    assert w_p == pytest.approx([60.0], rel=1e-9) and z_p == pytest.approx([0.4], rel=1e-9)
+    cyl = cylinder(0.05)
+    assert cyl.is_integrating() and cyl.integrating_measure < 1e-9
+    assert math.isinf(ArxModel([-1.0, 0.1], 1, 1).dc_gain)
+    tilde, rem = cyl.integrator_split()
+    check = np.convolve([1.0, -1.0], tilde)          # A = (1 - z^-1) A~ + A(1) z^-na
+    check[-1] += rem
+    assert_allclose(check, cyl.a, atol=1e-14)
+    # a slow real pole p: the measure is (1 - p) A'(1) / A~(1), about 1 - p (= T0 / tau)
+    slow = ArxModel(np.r_[np.real(np.poly([0.999, 0.5]))[1:], 0.1, 0.05], 2, 2)
+    tilde, _ = slow.integrator_split()
+    assert slow.integrating_measure == pytest.approx(1e-3 * 0.5 / tilde.sum(), rel=1e-9)
+    assert slow.integrating_measure == pytest.approx(1e-3, rel=1e-2)
+    assert slow.is_integrating(2e-3) and not slow.is_integrating(5e-4)
+
+
+def test_arx_model_validation_and_immutability():
+    m = ArxModel([-0.5, 0.1], 1, 1, 2, 0.01)
+    assert_allclose(m.bd, [0, 0, 0, 0.1])
+    with pytest.raises(AttributeError, match='immutable'):
+        m.T0 = 1.0
+    with pytest.raises(ValueError):
+        m.a[0] = 2.0
+    with pytest.raises(ValueError, match='na \\+ nb = 2'):
+        ArxModel([1.0, 2.0, 3.0], 1, 1)
+    with pytest.raises(ValueError, match='finite'):
+        ArxModel([math.nan, 1.0], 1, 1)
+    with pytest.raises(ValueError, match='T0'):
+        ArxModel([0.1, 1.0], 1, 1, 0, 0.0)
+    with pytest.raises(ValueError, match='na'):
+        ArxModel([1.0], 0, 1)
+    assert m.with_theta([-0.2, 0.3]).structure == m.structure
+
+
 # ---------------------------------------------------------------- ultimate point / ZN
 
 def delayed_second_order():
