@@ -229,6 +229,10 @@ class IncrementalPid:
     stored history are those of the applied output: ``du(k)`` is kept as ``u(k) - u(k-1)``
     after the clamp, so the controller does not wind up while the valve is saturated.
 
+    It acts on the error only, as the design's closed loop assumes: a reference step reaches
+    the output through all of ``Q`` (derivative kick included); use :class:`PositionalPid`
+    for derivative on measurement and a derivative filter.
+
     Parameters
     ----------
     q : sequence of float
