@@ -80,7 +80,18 @@ def _out(values: np.ndarray, scalar: bool) -> Time:
 
 
 class Signal:
-    """Base of the generators: vectorised evaluation, sampling and addition."""
+    """Base of the generators: argument checks, vectorised evaluation, sampling, addition."""
+
+    #: Fields that must be finite numbers, and those that must also be positive.
+    FINITE: Tuple[str, ...] = ()
+    POSITIVE: Tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        """Check the fields named in FINITE and POSITIVE (ValueError with the name)."""
+        for name in self.FINITE:
+            _finite(name, getattr(self, name))
+        for name in self.POSITIVE:
+            _positive(name, getattr(self, name))
 
     def value(self, t: np.ndarray) -> np.ndarray:
         """Return the signal at the instants ``t`` (an array) [override]."""
@@ -135,13 +146,8 @@ class Sine(Signal):
     frequency: float = 1.0
     phase: float = 0.0
     offset: float = 0.0
-
-    def __post_init__(self) -> None:
-        """Check the arguments."""
-        _finite('amplitude', self.amplitude)
-        _positive('frequency', self.frequency)
-        _finite('phase', self.phase)
-        _finite('offset', self.offset)
+    FINITE = ('amplitude', 'phase', 'offset')
+    POSITIVE = ('frequency',)
 
     def value(self, t: np.ndarray) -> np.ndarray:
         """Return the sine at ``t``."""
@@ -165,11 +171,11 @@ class Multisine(Signal):
     phases: str = 'schroeder'
     seed: int = 0
     _phi: np.ndarray = field(init=False, repr=False, compare=False)
+    FINITE = ('amplitude', 'offset')
 
     def __post_init__(self) -> None:
         """Check the arguments and fix the phases."""
-        _finite('amplitude', self.amplitude)
-        _finite('offset', self.offset)
+        super().__post_init__()
         freqs = tuple(_positive('frequency', f) for f in self.frequencies)
         if not freqs:
             raise ValueError('a multisine needs at least one frequency')
@@ -208,15 +214,12 @@ class Chirp(Signal):
     method: str = 'linear'
     phase: float = 0.0
     offset: float = 0.0
+    FINITE = ('amplitude', 'phase', 'offset')
+    POSITIVE = ('f0', 'f1', 'duration')
 
     def __post_init__(self) -> None:
         """Check the arguments."""
-        _finite('amplitude', self.amplitude)
-        _positive('f0', self.f0)
-        _positive('f1', self.f1)
-        _positive('duration', self.duration)
-        _finite('phase', self.phase)
-        _finite('offset', self.offset)
+        super().__post_init__()
         if self.method not in ('linear', 'logarithmic'):
             raise ValueError(f"method must be 'linear' or 'logarithmic', got {self.method!r}")
 
@@ -275,12 +278,12 @@ class Prbs(Signal):
     offset: float = 0.0
     seed: int = 0
     _bits: np.ndarray = field(init=False, repr=False, compare=False)
+    FINITE = ('amplitude', 'offset')
+    POSITIVE = ('clock',)
 
     def __post_init__(self) -> None:
         """Check the arguments and generate one period."""
-        _finite('amplitude', self.amplitude)
-        _positive('clock', self.clock)
-        _finite('offset', self.offset)
+        super().__post_init__()
         n = 2 ** self.order - 1 if self.order in LFSR_TAPS else 1
         bits = lfsr_sequence(self.order, _seed(self.seed) % n + 1)
         object.__setattr__(self, '_bits', bits)
@@ -304,12 +307,7 @@ class Step(Signal):
     amplitude: float = 1.0
     time: float = 0.0
     offset: float = 0.0
-
-    def __post_init__(self) -> None:
-        """Check the arguments."""
-        _finite('amplitude', self.amplitude)
-        _finite('time', self.time)
-        _finite('offset', self.offset)
+    FINITE = ('amplitude', 'time', 'offset')
 
     def value(self, t: np.ndarray) -> np.ndarray:
         """Return the step at ``t``."""
@@ -330,13 +328,12 @@ class Square(Signal):
     duty: float = 0.5
     phase: float = 0.0
     offset: float = 0.0
+    FINITE = ('amplitude', 'phase', 'offset')
+    POSITIVE = ('frequency',)
 
     def __post_init__(self) -> None:
         """Check the arguments."""
-        _finite('amplitude', self.amplitude)
-        _positive('frequency', self.frequency)
-        _finite('phase', self.phase)
-        _finite('offset', self.offset)
+        super().__post_init__()
         if not 0.0 < self.duty < 1.0:
             raise ValueError(f'duty must be in (0, 1), got {self.duty!r}')
 
@@ -369,12 +366,12 @@ class Noise(Signal):
     sample_time: float = 1e-3
     offset: float = 0.0
     seed: int = 0
+    FINITE = ('amplitude', 'offset')
+    POSITIVE = ('sample_time',)
 
     def __post_init__(self) -> None:
         """Check the arguments."""
-        _finite('amplitude', self.amplitude)
-        _positive('sample_time', self.sample_time)
-        _finite('offset', self.offset)
+        super().__post_init__()
         _seed(self.seed)
 
     def value(self, t: np.ndarray) -> np.ndarray:
