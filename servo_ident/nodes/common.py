@@ -31,7 +31,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 SetParametersResult)
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
@@ -168,13 +168,15 @@ def finite(*xs: float) -> bool:
 
 
 def run(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None,
-        prog: Optional[str] = None) -> int:
+        prog: Optional[str] = None,
+        executor_factory: Optional[Callable[[], Executor]] = None) -> int:
     """
     Init rclpy, build the node, spin until shutdown; a bad parameter is one line, exit 2.
 
     This is the demos' init / spin / shutdown pattern with the start-up errors a user can
     cause (a parameter out of range, of the wrong type or refused by the node's checks)
     turned into ``<prog>: error: <reason>`` on stderr and a non-zero exit, no traceback.
+    ``executor_factory`` builds the executor after init (default: SingleThreadedExecutor).
     """
     prog = prog or getattr(node_class, 'executable', None) or node_class.__name__
     rclpy.init(args=args)
@@ -185,7 +187,7 @@ def run(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None,
         except (ParameterException, ValueError, TypeError) as exc:
             print(f'{prog}: error: {one_line(exc)}', file=sys.stderr)
             return 2
-        executor = SingleThreadedExecutor()
+        executor = (executor_factory or SingleThreadedExecutor)()
         executor.add_node(node)
         try:
             executor.spin()
