@@ -23,8 +23,11 @@ oracle for what the node must publish.
 import json
 import os
 from pathlib import Path
+import select
+import signal
 import subprocess
 import sys
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -38,6 +41,7 @@ from sensor_msgs.msg import JointState
 from servo_ident.estimation import ArxStructure, make_estimator
 from servo_ident.nodes import common
 from servo_ident.nodes.identifier import Identifier
+from servo_ident.state_file import load_state
 from std_msgs.msg import Float64, Float64MultiArray, Int32
 from std_srvs.srv import SetBool, Trigger
 
@@ -541,3 +545,29 @@ def test_invalid_yaml_is_one_line_and_a_non_zero_exit(tmp_path, yaml_text, words
     for word in words:
         assert word in lines[0]
     assert 'Traceback' not in proc.stderr + proc.stdout
+
+
+def test_sigint_saves_the_state_and_exits_zero(tmp_path):
+    path = tmp_path / 'ident.json'
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='OFF')
+    proc = subprocess.Popen([sys.executable, '-m', 'servo_ident.nodes.identifier',
+                             '--ros-args', '-p', f'state_file:={path}'],
+                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
+                            env=env, cwd=str(tmp_path))
+    try:
+        ready, deadline = False, time.monotonic() + 30.0
+        while not ready and time.monotonic() < deadline:
+            if select.select([proc.stderr], [], [], 1.0)[0]:
+                ready = 'identifying' in proc.stderr.readline()
+        assert ready
+        time.sleep(1.0)  # 'identifying' is the constructor's last line: let it spin
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert 'Traceback' not in err
+    state = load_state(str(path), 'identifier')
+    assert state['estimator']['method'] == 'awrls'

@@ -38,16 +38,20 @@ Services: ``~/reset`` (std_srvs/Trigger: back to theta0/P0) and ``~/enable``
 (std_srvs/SetBool: false freezes adaptation, the node keeps predicting; it sets ``enabled``).
 """
 
+import argparse
 import array
 import math
 import os
+import sys
 import time
-from typing import Any, Mapping, Optional
+from typing import Any, Callable, Mapping, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
 from servo_ident.estimation.adf import ADF_FORMULAS, ADF_ORDERS
@@ -678,13 +682,65 @@ class Identifier(Node):
         if self._closed:
             return
         self._closed = True
-        if self._state_file and self.save():
+        if self._state_file and self.save() and self.context.ok():
             self.get_logger().info(f'state saved to {self._state_file}')
 
 
+EXECUTORS = ('events', 'single')
+
+
+class SpinningEventsExecutor:
+    """
+    rclpy's EventsExecutor (C++, Jazzy: rclpy.experimental) with a spin() that ends.
+
+    It dispatches about three times the u/y pair rate of the SingleThreadedExecutor
+    (bench/bench_identifier.py) because it does not rebuild a wait set for every callback.
+    Its own ``spin()`` in the Jazzy wheels does not return after SIGINT (the context is shut
+    down but the loop keeps running); ``spin_once`` raises ExternalShutdownException as the
+    other executors do, so :meth:`spin` loops on it.
+    """
+
+    def __init__(self) -> None:
+        from rclpy.experimental import EventsExecutor
+        self._executor = EventsExecutor()
+
+    def add_node(self, node: Node) -> None:
+        """Add a node to the executor."""
+        self._executor.add_node(node)
+
+    def spin(self) -> None:
+        """Dispatch callbacks until the context is shut down."""
+        while rclpy.ok():
+            self._executor.spin_once(timeout_sec=0.1)
+
+    def shutdown(self) -> None:
+        """Shut the executor down and release it before the nodes and the context go."""
+        if self._executor is not None:
+            self._executor.shutdown()
+            self._executor = None
+
+
+def executor_factory(name: str) -> Optional[Callable[[], Any]]:
+    """Return the executor class for ``--executor`` (None = common.run's default)."""
+    if name != 'events':
+        return None
+    try:
+        from rclpy.experimental import EventsExecutor  # noqa: F401
+    except ImportError:
+        return None
+    return SpinningEventsExecutor
+
+
 def main(args=None) -> int:
-    """Run the identifier node (``ros2 run servo_ident identifier``)."""
-    return common.run(Identifier, args)
+    """Run the identifier node (``ros2 run servo_ident identifier [--executor single]``)."""
+    argv = list(sys.argv if args is None else args)
+    parser = argparse.ArgumentParser(prog='identifier', description='On-line ARX '
+                                     'identification of the servo drive (ROS 2 node).')
+    parser.add_argument('--executor', choices=EXECUTORS, default='events',
+                        help="events (default, fastest) or single (rclpy's "
+                        'SingleThreadedExecutor)')
+    opts = parser.parse_args(remove_ros_args(argv)[1:])
+    return common.run(Identifier, argv, executor_factory=executor_factory(opts.executor))
 
 
 if __name__ == '__main__':
