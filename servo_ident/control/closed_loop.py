@@ -70,7 +70,7 @@ def closed_loop_poles(model: ArxModel, design: Design) -> np.ndarray:
 def spectral_radius(model: ArxModel, design: Design) -> float:
     """Return the largest closed-loop pole modulus (``inf`` if the polynomial degenerates)."""
     p = design_polynomial(model, design)
-    if not np.all(np.isfinite(p)) or p[0] == 0.0:
+    if p[0] == 0.0 or not all(map(math.isfinite, p.tolist())):
         return math.inf
     roots = poly_roots(p)
     return float(np.max(np.abs(roots))) if roots.size else 0.0

@@ -92,6 +92,23 @@ def _binomial(n: int) -> np.ndarray:
     return c
 
 
+@lru_cache(maxsize=16)
+def _signed_binomial_rows(n: int) -> tuple:
+    """Return the rows of ``(-1)^i binom(j, i)`` as tuples of floats."""
+    return tuple(tuple((-1.0) ** i * math.comb(j, i) for j in range(n)) for i in range(n))
+
+
+def delta_list(q, n: int = 0) -> list:
+    """
+    Return :func:`delta_from_q` of ``q`` zero-padded to length ``n`` as a plain list.
+
+    The per-cycle form (a few coefficients: Python arithmetic beats numpy's call overhead).
+    """
+    n = max(n, len(q))
+    qq = [float(v) for v in q] + [0.0] * (n - len(q))
+    return [sum(c * v for c, v in zip(row, qq)) for row in _signed_binomial_rows(n)]
+
+
 def delta_from_q(q) -> np.ndarray:
     """
     Return ``g`` with ``Q(z^-1) = sum_i g_i (1 - z^-1)^i`` (same length as ``q``).
@@ -99,10 +116,7 @@ def delta_from_q(q) -> np.ndarray:
     With ``z^-1 = 1 - delta``: ``g_i = (-1)^i sum_j binom(j, i) q_j``. For three
     coefficients ``g = [ki T0, kp, kd/T0]``.
     """
-    q = np.asarray(q, dtype=float)
-    n = q.size
-    sign = (-1.0) ** np.arange(n)
-    return sign * (_binomial(n) @ q)
+    return np.array(delta_list(np.asarray(q, dtype=float).ravel().tolist()))
 
 
 def q_from_delta(g) -> np.ndarray:

@@ -59,6 +59,7 @@ column-scaled Sylvester matrix has a condition number above ``cond_max``.
 """
 
 import cmath
+from functools import lru_cache
 import math
 from typing import Optional, Sequence
 
@@ -183,6 +184,25 @@ def _monic(tail: np.ndarray, length: int) -> np.ndarray:
     return out
 
 
+@lru_cache(maxsize=64)
+def _checked_targets(omega, zeta, resonance_zeta, structure, nyquist_zero, cond_max,
+                     common_factor_tol):
+    """Validate the scalar targets (cached: the same targets arrive every cycle)."""
+    omega = check_float('omega', omega, low=0.0)
+    zeta = check_float('zeta', zeta, low=0.0)
+    if resonance_zeta is not None:
+        resonance_zeta = check_float('resonance_zeta', resonance_zeta, low=0.0)
+    check_choice('structure', structure, STRUCTURES)
+    if nyquist_zero not in (True, False):
+        raise ValueError(f'nyquist_zero must be True or False, got {nyquist_zero!r}')
+    if nyquist_zero and structure != 'minimal':
+        raise ValueError("nyquist_zero needs structure='minimal'")
+    cond_max = check_float('cond_max', cond_max, low=1.0)
+    common_factor_tol = check_float('common_factor_tol', common_factor_tol, low=0.0,
+                                    low_open=False)
+    return omega, zeta, resonance_zeta, cond_max, common_factor_tol
+
+
 def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float = DEFAULT_ZETA,
                    resonance_zeta: Optional[float] = DEFAULT_RESONANCE_ZETA,
                    poles: Optional[Sequence[complex]] = None, structure: str = 'minimal',
@@ -219,18 +239,8 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
         For invalid targets, or more explicit poles than the structure can place.
 
     """
-    omega = check_float('omega', omega, low=0.0)
-    zeta = check_float('zeta', zeta, low=0.0)
-    if resonance_zeta is not None:
-        resonance_zeta = check_float('resonance_zeta', resonance_zeta, low=0.0)
-    check_choice('structure', structure, STRUCTURES)
-    if nyquist_zero not in (True, False):
-        raise ValueError(f'nyquist_zero must be True or False, got {nyquist_zero!r}')
-    if nyquist_zero and structure != 'minimal':
-        raise ValueError("nyquist_zero needs structure='minimal'")
-    cond_max = check_float('cond_max', cond_max, low=1.0)
-    common_factor_tol = check_float('common_factor_tol', common_factor_tol, low=0.0,
-                                    low_open=False)
+    omega, zeta, resonance_zeta, cond_max, common_factor_tol = _checked_targets(
+        omega, zeta, resonance_zeta, structure, nyquist_zero, cond_max, common_factor_tol)
     targets = {'omega': omega, 'zeta': zeta, 'resonance_zeta': resonance_zeta,
                'structure': structure, 'nyquist_zero': nyquist_zero}
 

@@ -54,7 +54,7 @@ import numpy as np
 from servo_ident.control.closed_loop import spectral_radius
 from servo_ident.control.design import Design, DesignRejected
 from servo_ident.control.model import ArxModel
-from servo_ident.control.pid_forms import delta_from_q
+from servo_ident.control.pid_forms import delta_list
 from servo_ident.control.tuning import check_targets, DEFAULT_RULE, design
 from servo_ident.estimation.base import check_float
 from servo_ident.estimation.regressor import ArxStructure
@@ -226,14 +226,13 @@ def step_fraction(current: Design, candidate: Design, max_rel_change: float) -> 
         return 1.0
     nq = max(len(current.q), len(candidate.q))
     nr = max(len(current.r), len(candidate.r))
-    g_old = delta_from_q(_padded(current.q, nq))
-    g_new = delta_from_q(_padded(candidate.q, nq))
-    r_old = _padded(current.r, nr)
-    r_new = _padded(candidate.r, nr)
+    pad = [0.0] * nr
+    pairs = ((delta_list(current.q, nq), delta_list(candidate.q, nq)),
+             ((list(current.r) + pad)[:nr], (list(candidate.r) + pad)[:nr]))
     alpha = 1.0
-    for old, new in ((g_old, g_new), (r_old, r_new)):
-        base = float(np.linalg.norm(old))
-        change = float(np.linalg.norm(new - old))
+    for old, new in pairs:
+        base = math.hypot(*old)
+        change = math.dist(old, new)
         if base > 0.0 and change > max_rel_change * base:
             alpha = min(alpha, max_rel_change * base / change)
     return alpha
