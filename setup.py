@@ -51,6 +51,7 @@ setup(
             'servo-ident = servo_ident.cli:main',
             'identifier = servo_ident.nodes.identifier:main',
             'plant = servo_ident.nodes.plant:main',
+            'miac = servo_ident.nodes.miac:main',
         ],
     },
 )
