@@ -357,6 +357,16 @@ def test_supervisor_validation():
     with pytest.raises(ValueError, match='radius'):
         sup.configure(radius=2.0)
     assert sup.config.radius == 0.999
+    # new safe gains run at once while the safe gains run, and are validated
+    softer = Design.from_gains(2.0, 0.0, 0.0, T0, rule='safe')
+    sup.safe = softer
+    assert sup.design is softer
+    with pytest.raises(ValueError, match='T0'):
+        sup.safe = Design.from_gains(2.0, 0.0, 0.0, 2e-3)
+    held = trusted()
+    good = held.design
+    held.safe = softer
+    assert held.design is good and held.safe is softer
 
 
 def test_control_library_imports_neither_ros_nor_python_control():

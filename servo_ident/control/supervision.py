@@ -282,18 +282,31 @@ class Supervisor:
                  config: SupervisorConfig = SupervisorConfig()) -> None:
         if not isinstance(structure, ArxStructure):
             raise ValueError(f'structure must be an ArxStructure, got {structure!r}')
-        if not isinstance(safe, Design):
-            raise ValueError(f'safe must be a Design, got {safe!r}')
         if not isinstance(config, SupervisorConfig):
             raise ValueError(f'config must be a SupervisorConfig, got {config!r}')
         self.structure = structure
         self.T0 = check_float('T0', T0, low=0.0)
-        if safe.T0 != self.T0:
-            raise ValueError(f'safe gains designed for T0 = {safe.T0}, supervisor runs at '
-                             f'T0 = {self.T0}')
+        self._source = 'safe'
         self.safe = safe
         self.config = config
         self.reset()
+
+    @property
+    def safe(self) -> Design:
+        """Return the configured safe controller."""
+        return self._safe
+
+    @safe.setter
+    def safe(self, design: Design) -> None:
+        """Replace the safe controller; it runs at once if the safe one is running."""
+        if not isinstance(design, Design):
+            raise ValueError(f'safe must be a Design, got {design!r}')
+        if design.T0 != self.T0:
+            raise ValueError(f'safe gains designed for T0 = {design.T0}, supervisor runs at '
+                             f'T0 = {self.T0}')
+        self._safe = design
+        if self._source == 'safe':
+            self._current = design
 
     def reset(self) -> None:
         """Back to the safe gains and an untrusted model."""
