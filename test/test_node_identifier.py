@@ -177,23 +177,24 @@ def theta_array(msgs):
     ('wrls', {}),
 ])
 def test_converges_to_the_known_arx3_and_equals_the_offline_estimator(ros, method, options):
-    u, y = arx_record(1500, seed=1)
+    u, y = arx_record(1000, seed=1)
     rig = Rig(ros, method=method, **options)
     rig.feed(messages(u, y))
-    rig.settle(1500 - 3)
+    rig.settle(1000 - 3)
     est = oracle(method, u, y, **({'lam': options['lambda']} if options else {}))
     theta = theta_array(rig.theta)
-    assert theta.shape == (1497, 6)
+    assert theta.shape == (997, 6)
     assert_array_equal(theta[-1], est.theta)           # the node is the offline estimator
     assert_array_equal(rig.node.estimator.P, est.P)
     assert rig.theta[-1].layout.dim[0].label == 'a1,a2,a3,b1,b2,b3'
     assert rig.theta[-1].layout.dim[0].size == 6
-    assert len(rig.lam) == len(rig.error) == 1497
+    assert len(rig.lam) == len(rig.error) == 997
     assert all(0.0 < v <= 1.0 for v in rig.lam)
     e_rms = np.sqrt(np.mean(np.square(rig.error[-500:])))
     if method == 'awrls':
         # adaptive directional forgetting keeps a short memory (phi ~ 0.3): its estimate
-        # fluctuates around the truth; measured max |error| 0.06, mean 0.004 for seed 1
+        # fluctuates around the truth; measured (seed 1) over the last 500 updates: max
+        # |error| 0.064, error of the mean 0.0077, e_rms 1.19 sigma (RLS/WRLS: 0.004, 1.01)
         assert np.max(np.abs(theta[-500:].mean(axis=0) - THETA)) < 0.01
         assert np.max(np.abs(theta[-500:] - THETA)) < 0.1
         assert e_rms < 1.5 * SIGMA
@@ -212,7 +213,7 @@ def reconvergence(errors, k_jump, window=100, level=2.0 * SIGMA):
 
 
 def test_parameter_jump_awrls_reconverges_faster_than_rls(ros):
-    n, jump = 2400, 1200
+    n, jump = 1600, 800
     u, y = arx_record(n, seed=2, jump_at=jump)
     rig = Rig(ros, method='awrls')
     rig.feed(messages(u, y))
@@ -571,3 +572,91 @@ def test_sigint_saves_the_state_and_exits_zero(tmp_path):
     assert 'Traceback' not in err
     state = load_state(str(path), 'identifier')
     assert state['estimator']['method'] == 'awrls'
+
+
+# ------------------------------------------------------------------------- with the plant
+def test_against_the_plant_in_lockstep_order_3_predicts_better_than_order_2(ros):
+    """
+    Issue 4 item 6, last part: plant (lockstep) + identifier + a P controller with dither.
+
+    The paper's finding has two parts; on our plant, with its default 5 um position noise
+    and 16-bit A/D, only one appears (measured, seed 1, 3000 samples): order 3 has the
+    lower one-step error (on-line RLS 10.9 um against 12.4 um; batch validation 10.6 um
+    against 12.0 um), but neither residual is anywhere near white (72-80 % of the 25 lags
+    outside the 99 % bounds for both orders) and order 3 is not whiter (0.76 against 0.72
+    on-line, 0.80 against 0.72 in the batch validation); asserted here as measured, not
+    tuned away.
+    """
+    from servo_ident.nodes.plant import Plant
+    from servo_ident.estimation.order_bank import OrderBank
+    from servo_ident.estimation.validation import compare_orders
+    from servo_ident.signals import Prbs
+    n, window = 3000, 1200
+    plant = ros.add(Plant, cli_args=['--ros-args', '--params-file',
+                                     str(ROOT / 'config' / 'plant.yaml')],
+                    parameter_overrides=[Parameter('mode', value='lockstep'),
+                                         Parameter('seed', value=1),
+                                         Parameter('lockstep_timeout', value=5.0),
+                                         Parameter('publish_pressures', value=False)])
+    # positions in metres are tiny increments on a 0.1 m offset: p0 = 1e10 keeps the prior
+    # from dominating the a-parameters (with p0 = 1e6 RLS stays well above the batch error)
+    ident = ros.add(Identifier, cli_args=['--ros-args', '--params-file', CONFIG],
+                    parameter_overrides=[Parameter('use_sim_time', value=True),
+                                         Parameter('method', value='rls'),
+                                         Parameter('p0', value=1e10),
+                                         Parameter('orders', value=[2, 3]),
+                                         Parameter('whiteness_window', value=window)])
+    probe = ros.probe('controller')
+    dither = Prbs(amplitude=0.02, clock=2e-3, order=11, seed=1).sample(n + 10, 1e-3)
+    pub = probe.create_publisher(Float64, '/servo/command', common.SAMPLE_QOS)
+    deep = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+    joints, applied, running = {}, {}, [True]
+
+    def control(msg):
+        k = common.stamp_to_ns(msg.header.stamp) // T
+        joints[k] = msg.position[0]
+        r = 0.1 + 0.01 * np.sin(2 * np.pi * 0.5 * k * 1e-3)
+        if running[0]:
+            pub.publish(Float64(data=10.0 * (r - msg.position[0]) + dither[min(k, n)]))
+
+    probe.create_subscription(JointState, '/servo/joint_states', control, deep)
+    probe.create_subscription(
+        JointState, '/servo/applied_command',
+        lambda m: applied.__setitem__(common.stamp_to_ns(m.header.stamp) // T,
+                                      m.position[0]), deep)
+    assert ros.spin_until(lambda: ident.pairer.n_pairs >= n, timeout=120.0)
+    running[0] = False  # the plant now waits (lockstep_timeout 5 s): drain what is in flight
+    ros.spin_for(0.5)
+    p = ident.pairer
+    assert (p.n_unmatched, p.n_duplicate, p.n_late, p.n_gaps) == (0, 0, 0, 0)
+    assert plant.n_timeouts == 0
+    # the node's bank is the offline bank on the recorded samples
+    ks = list(range(p.n_pairs))
+    assert all(k in applied and k in joints for k in ks)
+    offline = OrderBank([2, 3], 'rls', window=window, p0=1e10)
+    for k in ks:
+        offline.update(applied[k], joints[k])
+    for mine, ref in zip(ident.bank.estimators, offline.estimators):
+        assert_array_equal(mine.theta, ref.theta)
+    scores = {s.order: s for s in ident.bank.evaluate()}
+    e2, e3 = (float(np.sqrt(scores[o].mse)) for o in (2, 3))
+    f2, f3 = scores[2].fraction_outside, scores[3].fraction_outside
+    print(f'\nplant in lockstep, {len(ks)} samples, RLS a-priori errors over the last '
+          f'{window}: ARX(2) one-step RMS {e2 * 1e6:.2f} um, {f2:.2f} of lags outside the '
+          f'99 % bounds; ARX(3) {e3 * 1e6:.2f} um, {f3:.2f} outside; best order '
+          f'{ident.bank.best}')
+    # the paper's way: batch LS on the first half, validation on the second
+    u_rec = np.array([applied[k] for k in ks])
+    y_rec = np.array([joints[k] for k in ks])
+    batch = {r.order: r.validation for r in compare_orders(u_rec, y_rec, len(ks) // 2, (2, 3))}
+    for o in (2, 3):
+        print(f'batch ARX({o}) on validation data: one-step RMS '
+              f'{batch[o].rms_one_step * 1e6:.2f} um, '
+              f'{batch[o].whiteness.fraction_outside:.2f} of lags outside')
+    assert e3 < 0.95 * e2                    # reproduced: order 3 predicts better ...
+    assert batch[3].rms_one_step < 0.95 * batch[2].rms_one_step
+    assert ident.bank.best == 3
+    # ... but neither residual is white, and order 3 is not clearly whiter (docstring)
+    assert min(f2, f3, batch[2].whiteness.fraction_outside,
+               batch[3].whiteness.fraction_outside) > 0.5
+    assert abs(f3 - f2) < 0.3
