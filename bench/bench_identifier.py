@@ -31,7 +31,7 @@ Modes (u/y pairs of an ARX(3) system with white input, stamped 1 ms apart):
   has taken them: the rate the node sustains when samples queue up.
 - ``2 proc lockstep`` / ``2 proc burst``: the node runs as ``python -m
   servo_ident.nodes.identifier --executor ...`` in its own process (the deployment); the
-  bench process publishes and waits for theta: the real round trip over DDS.
+  bench process (EventsExecutor) publishes and waits for theta: the real round trip.
 
 Each mode runs with rclpy's SingleThreadedExecutor (``single``) and its EventsExecutor
 (``events``, the node's default). The machine's load shows in the tails: run it idle.
@@ -243,7 +243,7 @@ def bench_two_processes(n: int, overrides: dict, executor: str, chunk: int = 1) 
     context = Context()
     rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
     probe = Node('bench_probe', context=context)
-    executor = SingleThreadedExecutor(context=context)
+    executor = EventsExecutor(context=context)  # the bench side costs as little as it can
     executor.add_node(probe)
     got = [0]
     probe.create_subscription(Float64MultiArray, '/servo/ident/theta',
@@ -300,18 +300,22 @@ def main(argv=None) -> int:
     parser.add_argument('--order', type=int, default=3)
     parser.add_argument('--orders', default='', help='order bank, e.g. 1,2,3,4 (default off)')
     parser.add_argument('--no-process', action='store_true',
-                        help='skip the two-process mode')
+                        help='skip the two-process modes')
+    parser.add_argument('--only-process', action='store_true',
+                        help='run the two-process modes only')
     a = parser.parse_args(argv)
     overrides = {'method': a.method, 'order': a.order}
     if a.orders:
         overrides['orders'] = [int(v) for v in a.orders.split(',')]
-    rows = [('callback', bench_callback(a.samples, overrides)),
-            ('estimator', bench_estimator(a.samples, a.method, a.order))]
-    for executor in ('single', 'events'):
+    rows = []
+    for executor in () if a.only_process else ('single', 'events'):
         rows.append((f'1 proc lockstep {executor}',
                      bench_dds_lockstep(a.samples, overrides, executor)))
         rows.append((f'1 proc burst {executor}',
                      bench_dds_burst(a.samples, overrides, executor)))
+    if not a.only_process:
+        rows[:0] = [('callback', bench_callback(a.samples, overrides)),
+                    ('estimator', bench_estimator(a.samples, a.method, a.order))]
     if not a.no_process:
         proc_overrides = dict(overrides)
         if 'orders' in proc_overrides:

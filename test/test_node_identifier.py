@@ -660,3 +660,14 @@ def test_against_the_plant_in_lockstep_order_3_predicts_better_than_order_2(ros)
     assert min(f2, f3, batch[2].whiteness.fraction_outside,
                batch[3].whiteness.fraction_outside) > 0.5
     assert abs(f3 - f2) < 0.3
+
+
+def test_a_wrong_sample_time_is_reported(ros):
+    u, y = arx_record(300, seed=10)
+    # stamps 1 ms apart, sample_time 0.5 ms: every pair looks like it follows a hole
+    rig = Rig(ros, sample_time=0.0005, buffer=1, diagnostics_period=0.1)
+    rig.feed(messages(u, y))
+    assert ros.spin_until(lambda: rig.last_diagnostics()[1] is not None
+                          and 'sample_time' in rig.last_diagnostics()[1].message)
+    assert rig.node.pairer.n_gaps > 250
+    assert rig.node.estimator.n_updates == 0   # each gap restarts the history

@@ -401,6 +401,9 @@ class Identifier(Node):
         if 'state_save_period' in changed:
             self._make_save_timer()
         self._apply_enabled()
+        if 'enabled' in changed:
+            self.get_logger().info('adaptation enabled' if cfg['enabled'] else
+                                   'adaptation frozen: theta and P kept, still predicting')
 
     @staticmethod
     def _retuned(old: Estimator, new: Estimator) -> Estimator:
@@ -429,6 +432,7 @@ class Identifier(Node):
         self._residuals = ResidualWindow(cfg['whiteness_window'])
 
     def _make_pairer(self) -> None:
+        self._warned_gaps = False
         self._pairer = StampPairer(self._on_pair,
                                    sample_time_ns=int(round(self._cfg['sample_time'] * 1e9)),
                                    window=self._cfg['buffer'])
@@ -555,6 +559,13 @@ class Identifier(Node):
         self._pairs_at_diag = pairer.n_pairs
         if new_pairs == 0:
             warnings.append('no samples')
+        if pairer.n_pairs >= 100 and pairer.n_gaps > pairer.n_pairs // 2:
+            warnings.append('most pairs follow a gap: does sample_time match the stamps?')
+            if not self._warned_gaps:
+                self._warned_gaps = True
+                self.get_logger().warning(
+                    f'{pairer.n_gaps} of {pairer.n_pairs} pairs follow a gap in the stamps: '
+                    f'does sample_time ({cfg["sample_time"]} s) match the sample period?')
         if test is not None and not test.passed:
             warnings.append('residual not white')
         threshold = cfg['excitation_threshold']
