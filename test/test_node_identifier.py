@@ -41,7 +41,7 @@ from sensor_msgs.msg import JointState
 from servo_ident.estimation import ArxStructure, make_estimator
 from servo_ident.nodes import common
 from servo_ident.nodes.identifier import Identifier
-from servo_ident.state_file import load_state
+from servo_ident.state_file import load_state, save_state
 from std_msgs.msg import Float64, Float64MultiArray, Int32
 from std_srvs.srv import SetBool, Trigger
 
@@ -463,6 +463,15 @@ def test_restart_with_state_file_resumes_the_estimate(ros, tmp_path):
     assert_array_equal(est.theta, theta)
     assert_array_equal(est.P, P)
     assert est.n_updates == first.n_updates
+    assert not est.frozen
+    # the saved frozen flag does not override the configured `enabled`
+    remove(ros, rig2.node)
+    saved = load_state(path, 'identifier')
+    saved['estimator']['frozen'] = True
+    save_state(path, saved, 'identifier')
+    rig2 = Rig(ros, state_file=path, state_save_period=0.0)
+    assert not rig2.node.estimator.frozen
+    assert_array_equal(rig2.node.estimator.theta, theta)
     rig2.feed(messages(u[500:], y[500:], first=500))
     rig2.settle(497)
     expected = oracle('awrls', u, y, restarts=[500])   # the restored history is restarted

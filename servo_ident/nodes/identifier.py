@@ -302,7 +302,6 @@ class Identifier(Node):
         self._bank = build_bank(cfg)
         self._make_monitors()
         self._make_pairer()
-        self._apply_enabled()
         self._theta_msg = Float64MultiArray()
         self._label_theta()
         self._lambda_msg = Float64()
@@ -311,6 +310,7 @@ class Identifier(Node):
         self._state_file = os.path.expanduser(cfg['state_file'])
         if self._state_file:
             self._restore()
+        self._apply_enabled()  # after the restore: `enabled` wins over the saved flag
 
         qos = common.SAMPLE_QOS
         self._pub_theta = self.create_publisher(Float64MultiArray, '/servo/ident/theta',
