@@ -12,7 +12,9 @@ identifier:
     delay: 0                  # extra input delay d in samples, on top of b1 z^-1 [0, 100]
     # --- estimator ---------------------------------------------------------------------
     method: awrls             # rls | wrls | awrls | kalman | ngrad | window
-    p0: 1.0e6                 # initial covariance P0 = p0 I, > 0 (1e3 .. 1e9 typical)
+    p0: 1.0e6                 # initial covariance P0 = p0 I, > 0 (1e3 .. 1e9 typical);
+                              # rls/wrls on y in metres (tiny per-sample changes on a
+                              # 0.1 m offset) need p0 >= 1e8 or the prior biases the a's
     theta0: []                # initial [a1..a_na, b1..b_nb] (na + nb numbers); [] = zeros
     trace_max: 0.0            # bound on trace(P) (anti wind-up), 0 = off; not ngrad/window
     enabled: true             # false freezes adaptation; the node keeps predicting
