@@ -187,6 +187,8 @@ def run(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None,
         except (ParameterException, ValueError, TypeError) as exc:
             print(f'{prog}: error: {one_line(exc)}', file=sys.stderr)
             return 2
+        except (KeyboardInterrupt, ExternalShutdownException):
+            return 0
         executor = (executor_factory or SingleThreadedExecutor)()
         executor.add_node(node)
         try:
