@@ -13,7 +13,8 @@ plant:
     seed: 0                     # measurement-noise seed: same seed + commands = same run
     initial_position: 0.1       # start at rest here, valve centred [m], within the stroke
     command_timeout: 0.1        # [run time] watchdog: no valid command for this long (plant
-                                # time, s) -> valve centred, log + diagnostics WARN
+                                # time, s; lockstep: plus wall time waited out in timeouts)
+                                # -> valve centred, log + diagnostics WARN
     lockstep_timeout: 0.1       # [run time] lockstep: wall s to wait for a sample's command,
                                 # then hold the previous one (counted)
     lockstep_wait: 10.0         # [run time] lockstep: wall s to wait at start for a joint-state

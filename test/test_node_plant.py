@@ -142,15 +142,17 @@ def test_lockstep_runs_fast_and_without_timeouts(ros):
 
 def test_lockstep_timeout_holds_the_previous_command_and_the_watchdog_centres(ros):
     # the controller answers 10 samples, then falls silent: each sample waits
-    # lockstep_timeout, holds the command, and after command_timeout the valve is centred
+    # lockstep_timeout (wall time, which the watchdog counts as silence too), holds the
+    # command, and once command_timeout of silence has passed the valve is centred
     rig = Rig(ros, policy=lambda k, msg: 0.25 if k < 10 else None, mode='lockstep',
               lockstep_timeout=0.01, command_timeout=0.02)
     rig.spin_until_samples(40)
     applied = [m.position[0] for m in rig.applied[:40]]
     last = rig.node.last_command_sample
     first_zero = applied.index(0.0)
-    # held for command_timeout / T_s = 20 samples counted from the last command's sample
-    assert first_zero - last == 20
+    # silence after j timed-out samples: j T_s + (>= j * 0.01 s waited) -> centred at j = 2
+    # (j = 1 only if the first wait alone took >= 0.019 s), not after 20 samples of plant time
+    assert first_zero - last in (1, 2)
     assert applied[:first_zero] == [dac_output(0.25, 16)] * first_zero
     assert applied[first_zero:] == [0.0] * (40 - first_zero)
     assert rig.node.n_timeouts >= 40 - first_zero and rig.node.watchdog_active
@@ -173,7 +175,8 @@ def test_non_finite_commands_are_dropped_and_counted(ros):
     def policy(k, msg):
         return bad.get(k, 0.2 if k < 10 else -0.2)
 
-    rig = Rig(ros, policy=policy, mode='lockstep', lockstep_timeout=0.05)
+    # command_timeout well above the 3 x 0.05 s waited out, so the watchdog stays out of it
+    rig = Rig(ros, policy=policy, mode='lockstep', lockstep_timeout=0.05, command_timeout=1.0)
     rig.spin_until_samples(30)
     applied = [m.position[0] for m in rig.applied[:30]]
     # the non-finite answers are no command: those samples time out and hold 0.2

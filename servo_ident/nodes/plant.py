@@ -44,7 +44,9 @@ Time modes (design.md "Time"):
   are present (or after ``lockstep_wait``).
 
 Watchdog: when no valid command has come for ``command_timeout`` seconds of plant time
-(samples times ``T_s``), the valve is centred, the log says so once and the diagnostics
+(samples times ``T_s``; in lockstep the wall time spent waiting out ``lockstep_timeout`` counts
+too, so a dead controller is noticed within ``command_timeout + lockstep_timeout`` of wall
+time, not after ``command_timeout / T_s`` timeouts), the valve is centred, the log says so once and the diagnostics
 stay at WARN until commands return. Non-finite commands are dropped and counted.
 
 Load mass, load force, supply pressure (and the friction, leakage, bulk modulus and noise
@@ -109,7 +111,8 @@ NODE_SPECS = (
     Spec('initial_position', 0.1, 'Initial piston position [m], at rest with the valve '
          'centred (at most the stroke).', 0.0, 5.0, read_only=True),
     Spec('command_timeout', 0.1, 'Watchdog: with no valid command for this long (plant '
-         'time, s) the valve is centred.', 0.001, 60.0),
+         'time, s; in lockstep plus the wall time waited out in lockstep timeouts) the valve '
+         'is centred.', 0.001, 60.0),
     Spec('lockstep_timeout', 0.1, 'Lockstep: wall seconds to wait for the command of a '
          'sample before holding the previous one (counted).', 1e-4, 60.0),
     Spec('lockstep_wait', 10.0, 'Lockstep: wall seconds to wait at start-up for a '
@@ -178,6 +181,7 @@ class Plant(Node):
         self.n_resync = 0            # realtime: overdue samples skipped (machine too slow)
         self._command = 0.0
         self._last_command_k = 0
+        self._timeout_silence = 0.0  # lockstep: wall s waited out in timeouts since a command
         self._fresh = False
         self.watchdog_active = False
         self.last: Optional[Measurement] = None
@@ -274,6 +278,7 @@ class Plant(Node):
         self._command = u
         self._fresh = True
         self._last_command_k = self._stand.k
+        self._timeout_silence = 0.0
         if self.watchdog_active:
             self.watchdog_active = False
             self.get_logger().info(f'commands again at t = {self._stand.t:.4f} s: watchdog '
@@ -283,7 +288,8 @@ class Plant(Node):
 
     def _held_command(self) -> float:
         """Return the command for the current sample, centring the valve on a timeout."""
-        silent = (self._stand.k - self._last_command_k) * self._stand.params.sample_time
+        silent = ((self._stand.k - self._last_command_k) * self._stand.params.sample_time
+                  + self._timeout_silence)
         if silent >= self._cfg['command_timeout'] - 1e-12:
             if not self.watchdog_active:
                 self.watchdog_active = True
@@ -363,6 +369,7 @@ class Plant(Node):
         if self._awaiting and (time.monotonic() - self._published_at
                                >= self._cfg['lockstep_timeout'] * 0.999):
             self.n_timeouts += 1
+            self._timeout_silence += time.monotonic() - self._published_at
             self._advance()
 
     # -- outputs ------------------------------------------------------------------------
