@@ -40,6 +40,8 @@ setup(
         'matplotlib>=3.7',
         'rosbags>=0.10',
         'tqdm>=4.60',
+        # compiled plant kernel (plant/jit.py); without it the stand runs ~2x real time
+        'numba>=0.59',
     ],
     zip_safe=True,
     maintainer='servo_ident developers',
