@@ -46,8 +46,9 @@ Time modes (design.md "Time"):
 Watchdog: when no valid command has come for ``command_timeout`` seconds of plant time
 (samples times ``T_s``; in lockstep the wall time spent waiting out ``lockstep_timeout`` counts
 too, so a dead controller is noticed within ``command_timeout + lockstep_timeout`` of wall
-time, not after ``command_timeout / T_s`` timeouts), the valve is centred, the log says so once and the diagnostics
-stay at WARN until commands return. Non-finite commands are dropped and counted.
+time, not after ``command_timeout / T_s`` timeouts), the valve is centred, the log says so
+once and the diagnostics stay at WARN until commands return. Non-finite commands are
+dropped and counted.
 
 Load mass, load force, supply pressure (and the friction, leakage, bulk modulus and noise
 parameters) can change at run time: the physical state carries over, no jump.
