@@ -1,0 +1,64 @@
+# Closed-loop demo (servo-ident demo): plant + identifier + MIAC, one section per node.
+#   servo-ident demo --out-dir demo_out             # in-process, lockstep
+#   servo-ident demo --out-dir demo_out --processes # three processes over DDS
+# Or by hand, each node with this file (the plant in lockstep, the others on /clock):
+#   ros2 run servo_ident plant --ros-args --params-file config/demo.yaml
+#   ros2 run servo_ident identifier --ros-args --params-file config/demo.yaml
+#   ros2 run servo_ident miac --ros-args --params-file config/demo.yaml
+# Parameters not listed keep the defaults documented in config/<node>.yaml. The demo runs
+# the MIAC, then the fixed-PID baseline (miac tuning: model, model_theta = the identifier's
+# estimate at the end of the nominal phase), and changes the plant half-way through.
+
+# The demo's own settings (read by servo-ident demo; no node of this name runs).
+demo:
+  ros__parameters:
+    duration: 20.0              # simulated seconds per run (--duration)
+    change_time: 0.0            # plant change at this simulated second; 0 = half the run
+    scenario: pressure_drop     # pressure_drop (mass 100 -> 300 kg, p_S 10 -> 4 MPa) |
+                                # pressure_rise (mass 100 -> 300 kg, p_S 10 -> 20 MPa) |
+                                # mass (100 -> 300 kg) | none
+    baseline_model: mean        # fixed PID designed from: mean = the mean estimate over the
+                                # second half of the nominal phase | last = the last one
+
+plant:
+  ros__parameters:
+    mode: lockstep              # advance when the MIAC's command for the sample arrives
+    seed: 0                     # the same noise in both runs
+    initial_position: 0.1       # mid-stroke, at rest
+    lockstep_timeout: 0.1       # wall s to wait for a command before holding the last one
+    publish_pressures: false    # not used by the demo (saves two messages per sample)
+    supply_pressure: 1.0e+7     # 10 MPa nominal
+    supply_tau: 0.03            # regulated supply: a setpoint change settles in ~0.1 s
+    mass: 100.0                 # nominal load
+    load_force: 500.0
+
+identifier:
+  ros__parameters:
+    use_sim_time: true
+    order: 3                    # the paper's ARX(3) (integrator + hydraulic resonance)
+    method: awrls               # the paper's adaptive directional forgetting
+    p0: 1.0e+6
+    diagnostics_period: 0.5     # the MIAC reads its health from these
+
+miac:
+  ros__parameters:
+    use_sim_time: true
+    mode: closed_loop
+    tuning: adaptive            # the demo sets tuning: model for the fixed-PID run
+    rule: pole_placement
+    reference_shape: sine       # the paper's excitation, around mid-stroke
+    reference_offset: 0.1       # [m]
+    reference_amplitude: 0.03   # [m]
+    reference_frequency: 0.5    # [Hz]
+    dither: prbs                # persistent excitation for the identifier in closed loop
+    dither_amplitude: 0.02      # 0.2 V
+    dither_clock: 0.005         # [s]
+    omega: 31.41592653589793    # dominant closed-loop pair: 5 Hz ...
+    zeta: 0.9                   # ... damping 0.9
+    resonance_zeta: 0.3
+    safe_kp: 10.0               # until the first model is trusted
+    trust_cycles: 100
+    max_rel_change: 0.05
+    radius: 0.999
+    gain_sign: 1
+    integrating: expected
