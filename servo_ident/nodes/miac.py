@@ -232,6 +232,9 @@ SPECS = (
          'check.', choices=INTEGRATING),
     Spec('integrating_tol', 0.01, 'Tolerance of the integrating test |A(1)/A~(1)|.',
          0.0, 1.0),
+    Spec('theta_filter', 0.0, 'Time constant [s] of a first-order filter on the received '
+         'theta (one update per sample) before the design: smooths the estimate noise; 0 = '
+         'off.', 0.0, 10.0),
     Spec('theta_timeout', 0.1, 'Sample time without a new theta after which the model is '
          'stale: the last good gains are held.', 1e-3, 3600.0),
     Spec('health_timeout', 2.0, "Sample time without the identifier's status after which "
@@ -441,6 +444,7 @@ class Miac(Node):
         self._costs = np.zeros(cfg['cost_window'])
         self._cost_max = 0.0
         self._radius = math.nan
+        self._monitored: Optional[np.ndarray] = None
         self._source = 'safe'
         self._dither_value = 0.0
         self._next_diag: Optional[float] = None
@@ -602,6 +606,7 @@ class Miac(Node):
         if d is not self._design:
             self._pid.set_design(d)
             self._design = d
+            self._monitored = None
         self._source = source
 
     # -- inputs -------------------------------------------------------------------------
@@ -640,6 +645,10 @@ class Miac(Node):
             self._note_rejection('rejected: non-finite theta dropped')
             return
         self.n_theta += 1
+        tau = self._cfg['theta_filter']
+        previous = self._theta
+        if tau > 0.0 and previous is not None:
+            theta = previous + (self._T0 / (tau + self._T0)) * (theta - previous)
         self._theta = theta
         self._theta_time = self._t_now
 
@@ -699,6 +708,8 @@ class Miac(Node):
         start = time.perf_counter_ns()
         if cfg['tuning'] == 'adaptive':
             self._retune(t)
+        else:
+            self._monitor(t)
         if cfg['mode'] == 'closed_loop':
             u = self._pid.step(r, y)
         else:
@@ -772,6 +783,16 @@ class Miac(Node):
         elif decision.reason.startswith('rejected'):
             self._count_rejection(decision.reason, t)
         self._apply(decision.design, decision.source)
+
+    def _monitor(self, t: float) -> None:
+        """Frozen gains: predict their closed-loop pole radius with the newest model (report)."""
+        theta = self._theta
+        if theta is None or t - self._theta_time > self._cfg['theta_timeout']:
+            self._radius = math.nan
+        elif theta is not self._monitored:
+            self._monitored = theta
+            self._radius = spectral_radius(
+                ArxModel.from_structure(self._structure, self._T0, theta), self._design)
 
     def _hold(self, reason: str, t: float) -> None:
         self.last_reason = reason
