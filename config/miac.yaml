@@ -68,7 +68,6 @@ miac:
     common_factor_tol: 0.01     # pole-zero distance below which the model has a common factor
     integrating: expected       # expected | refused | any: the cylinder is an integrator
     integrating_tol: 0.01       # tolerance of the integrating test |A(1)/A~(1)|
-    theta_filter: 0.0           # [s] first-order filter on theta before the design; 0 = off
     theta_timeout: 0.1          # [s sample time] no theta this long: hold the last good gains
     health_timeout: 2.0         # [s sample time] no identifier status this long: hold
     # --- outputs -----------------------------------------------------------------------------

@@ -232,9 +232,6 @@ SPECS = (
          'check.', choices=INTEGRATING),
     Spec('integrating_tol', 0.01, 'Tolerance of the integrating test |A(1)/A~(1)|.',
          0.0, 1.0),
-    Spec('theta_filter', 0.0, 'Time constant [s] of a first-order filter on the received '
-         'theta (one update per sample) before the design: smooths the estimate noise; 0 = '
-         'off.', 0.0, 10.0),
     Spec('theta_timeout', 0.1, 'Sample time without a new theta after which the model is '
          'stale: the last good gains are held.', 1e-3, 3600.0),
     Spec('health_timeout', 2.0, "Sample time without the identifier's status after which "
@@ -645,10 +642,6 @@ class Miac(Node):
             self._note_rejection('rejected: non-finite theta dropped')
             return
         self.n_theta += 1
-        tau = self._cfg['theta_filter']
-        previous = self._theta
-        if tau > 0.0 and previous is not None:
-            theta = previous + (self._T0 / (tau + self._T0)) * (theta - previous)
         self._theta = theta
         self._theta_time = self._t_now
 
