@@ -23,7 +23,8 @@ Verbs:
   and compare them on a validation part (table and figure);
 * ``paper DATA --out-dir DIR`` (alias ``report``) - the seed paper's analysis in one go:
   RLS, WRLS and AWRLS overlaid, the batch LS reference, validation and the order comparison,
-  written as figures, CSV files and ``summary.json``.
+  written as figures, CSV files and ``summary.json``;
+* ``demo`` - the closed-loop MIAC demo on the simulated stand (:mod:`servo_ident.demo`).
 
 DATA is a CSV file with a header row or a rosbag2 recording (see :mod:`servo_ident.data_io`).
 Exit status: 0 on success, 1 for bad or unreadable data (or an output that cannot be
@@ -40,6 +41,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from servo_ident import demo
 from servo_ident.data_io import load_samples, SampleRecord
 from servo_ident.estimation import (ArxStructure, make_estimator, method_options, METHODS,
                                     run_batch)
@@ -300,6 +302,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_settle_arg(g)
     _add_test_args(p)
     p.set_defaults(func=cmd_paper)
+
+    p = verbs.add_parser(
+        'demo', help='closed-loop demo: plant + identifier + MIAC, then a fixed PID',
+        description='Run the simulated stand, the identifier and the MIAC in lockstep with a '
+                    'plant change half-way, then the same scenario with a fixed PID designed '
+                    'once from the nominal model; write figures and summary.json.')
+    demo.add_arguments(p)
+    p.set_defaults(func=demo.run_cli)
     return parser
 
 

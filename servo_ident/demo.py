@@ -60,8 +60,21 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_PARAMS = ROOT / 'config' / 'demo.yaml'
+
+
+def _default_params() -> Path:
+    """Return config/demo.yaml of the source tree, or of the installed package share."""
+    source = Path(__file__).resolve().parents[1] / 'config' / 'demo.yaml'
+    if source.exists():
+        return source
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory('servo_ident')) / 'config' / 'demo.yaml'
+    except Exception:          # no ament index (plain pip install): report the source path
+        return source
+
+
+DEFAULT_PARAMS = _default_params()
 
 #: Plant changes at ``change_time`` (PlantParams fields), all inside plant.md's ranges.
 SCENARIOS = {
@@ -375,6 +388,10 @@ def _format_value(v: Any) -> str:
     return str(v)
 
 
+def _log_name(label: str, node: str) -> str:
+    return f'{label.lower().replace(" ", "_")}_{node}.log'
+
+
 def run_processes(label: str, params_file: os.PathLike, duration: float, change_time: float,
                   change: Mapping[str, float], miac_overrides: Mapping[str, Any], *,
                   progress: bool = False, log_dir: Optional[Path] = None,
@@ -383,7 +400,7 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
     Run one scenario as three processes over DDS; record and change the plant from here.
 
     The processes run on ``domain_id`` (default a fresh one) with ``LOCALHOST`` discovery;
-    their output goes to ``log_dir/<label>_<node>.log``. The plant change is a set-parameters
+    their output goes to ``log_dir/<label>_<node>.log`` (``miac_plant.log``, ...). The plant change is a set-parameters
     call to ``/plant`` when the recorded sample time reaches ``change_time``.
     """
     import rclpy
@@ -415,11 +432,11 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
             out = subprocess.DEVNULL
             if log_dir is not None:
                 log_dir.mkdir(parents=True, exist_ok=True)
-                logs[name] = open(log_dir / f'{label}_{name}.log', 'w')
+                logs[name] = open(log_dir / _log_name(label, name), 'w')
                 out = logs[name]
             procs[name] = subprocess.Popen(
                 [sys.executable, '-m', f'servo_ident.nodes.{name}'] + args, env=env,
-                stdout=out, stderr=subprocess.STDOUT, cwd=str(ROOT))
+                stdout=out, stderr=subprocess.STDOUT)
         client = AsyncParameterClient(node, 'plant')
         bar = _Progress(int(round(duration / 1e-3)), label, progress)
         future = None
@@ -431,7 +448,7 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
                 if proc.poll() is not None:
                     raise DemoError(f'{label}: the {name} process exited with status '
                                     f'{proc.returncode}'
-                                    + (f' (see {log_dir / f"{label}_{name}.log"})'
+                                    + (f' (see {log_dir / _log_name(label, name)})'
                                        if log_dir else ''))
             if change and future is None and recorder.time >= change_time:
                 future = client.set_parameters(_parameters(change))
