@@ -120,6 +120,18 @@ def demo_settings(params_file: os.PathLike) -> Dict[str, Any]:
     return dict(section.get('ros__parameters', {}) or {})
 
 
+def reference_signal_of(params_file: os.PathLike):
+    """Return the MIAC's reference as configured in ``params_file`` (a pure Signal)."""
+    import yaml
+
+    from servo_ident.nodes.miac import reference_generator, SPECS
+    with open(params_file) as f:
+        doc = yaml.safe_load(f) or {}
+    cfg = {s.name: s.default for s in SPECS}
+    cfg.update((doc.get('miac') or {}).get('ros__parameters', {}) or {})
+    return reference_generator(cfg).reference_signal
+
+
 def unique_domain_id() -> int:
     """Return a ROS domain id for ``--processes`` that other runs are unlikely to use."""
     return 101 + (os.getpid() * 7919 + int(time.time())) % 100
@@ -361,21 +373,35 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
         bar.close(len(recorder.rows))
         return recorder.trace(label, change_time if change else math.nan, duration)
     finally:
-        for name in ('miac', 'identifier', 'plant', 'recorder_node'):
-            node = nodes.get(name)
-            if node is None:
-                continue
-            try:
-                executor.remove_node(node)
-            except Exception:       # already removed by a hook
-                pass
-            close = getattr(node, 'close', None)
-            if callable(close):
-                close()
-            node.destroy_node()
+        _teardown([nodes.get(name) for name in ('miac', 'identifier', 'plant',
+                                                 'recorder_node')], executor, own)
         if own:
-            executor.shutdown()
             context.try_shutdown()
+
+
+def _teardown(nodes, executor, own: bool) -> None:
+    """
+    Take the nodes out of the executor, let it drain, then destroy them.
+
+    A shared executor (the tests') may still hold events of the removed nodes; they are
+    dispatched while the nodes still exist, never after their destruction.
+    """
+    nodes = [n for n in nodes if n is not None]
+    for node in nodes:
+        try:
+            executor.remove_node(node)
+        except Exception:           # already removed (a hook took the identifier out)
+            pass
+    if own:
+        executor.shutdown()
+    else:
+        for _ in range(50):
+            executor.spin_once(timeout_sec=0.0)
+    for node in nodes:
+        close = getattr(node, 'close', None)
+        if callable(close):
+            close()
+        node.destroy_node()
 
 
 def _format_value(v: Any) -> str:
@@ -428,15 +454,33 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
             'miac': base + [a for k, v in miac_overrides.items()
                             for a in ('-p', f'{k}:={_format_value(v)}')],
         }
-        for name, args in commands.items():
+        def start(name):
             out = subprocess.DEVNULL
             if log_dir is not None:
                 log_dir.mkdir(parents=True, exist_ok=True)
                 logs[name] = open(log_dir / _log_name(label, name), 'w')
                 out = logs[name]
             procs[name] = subprocess.Popen(
-                [sys.executable, '-m', f'servo_ident.nodes.{name}'] + args, env=env,
-                stdout=out, stderr=subprocess.STDOUT)
+                [sys.executable, '-m', f'servo_ident.nodes.{name}'] + commands[name],
+                env=env, stdout=out, stderr=subprocess.STDOUT)
+
+        # identifier and MIAC first; the plant (which starts the lockstep loop as soon as it
+        # sees them) only once this recorder has discovered their outputs, so that it
+        # records from the first sample
+        start('identifier')
+        start('miac')
+        end = time.monotonic() + STALL_SECONDS
+        while not (node.count_publishers('/servo/miac/state') > 0
+                   and node.count_publishers('/servo/ident/theta') > 0):
+            executor.spin_once(timeout_sec=0.05)
+            for name, proc in procs.items():
+                if proc.poll() is not None:
+                    raise DemoError(f'{label}: the {name} process exited with status '
+                                    f'{proc.returncode} at start-up')
+            if time.monotonic() > end:
+                raise DemoError(f'{label}: identifier and MIAC not discovered within '
+                                f'{STALL_SECONDS:g} s')
+        start('plant')
         client = AsyncParameterClient(node, 'plant')
         bar = _Progress(int(round(duration / 1e-3)), label, progress)
         future = None
