@@ -1,0 +1,172 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Per-cycle cost of the MIAC's control path and the closed-loop lockstep rate (issue 5).
+
+Run: ``.venv/bin/python bench/bench_miac.py [--seconds 3] [--processes]``.
+
+1. ``control path``: the thetas and positions of a short closed-loop run are replayed through
+   a fresh ``miac`` node's callbacks, called directly (no executor): the node's own per-cycle
+   measurement of retune + guard + PID (the ``cost_us`` of ``/servo/miac/state``), the
+   supervisor step alone, the PID step alone, and the whole joint-state callback including
+   the four publishes. Percentiles in microseconds against the 1000 us sample period.
+2. ``lockstep``: plant + identifier + MIAC closed in lockstep for ``--seconds`` of simulated
+   time: in one process with the EventsExecutor and with the SingleThreadedExecutor, and
+   (``--processes``) as three processes over DDS. Control cycles per wall second.
+"""
+
+import argparse
+import math
+import os
+import time
+
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from servo_ident import demo
+from servo_ident.control.supervision import Health
+from servo_ident.nodes import common
+from servo_ident.nodes.miac import Miac
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+PARAMS = demo.DEFAULT_PARAMS
+
+
+def percentiles(values_us) -> dict:
+    """Return p50, p90, p99 and max of a cost sample [us]."""
+    v = np.asarray(values_us, dtype=float)
+    p50, p90, p99 = np.percentile(v, [50, 90, 99])
+    return {'p50': p50, 'p90': p90, 'p99': p99, 'max': float(v.max()), 'n': v.size}
+
+
+def row(name: str, s: dict) -> str:
+    """Return one table row."""
+    return (f'{name:34s}{s["p50"]:9.1f}{s["p90"]:9.1f}{s["p99"]:9.1f}{s["max"]:10.1f}'
+            f'{s["n"]:8d}')
+
+
+def bench_control_path(seconds: float) -> None:
+    """Replay a recorded closed-loop run through the node's callbacks; print the table."""
+    trace = demo.run_in_process('record', PARAMS, seconds, math.inf, {}, {})
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'OFF'
+    context = Context()
+    rclpy.init(context=context, domain_id=os.getpid() % 100 + 100)
+    node = Miac(context=context, cli_args=['--ros-args', '--params-file', str(PARAMS)],
+                parameter_overrides=[Parameter('publish_state', value=True)])
+    try:
+        node._on_diagnostics(_identifier_status())
+        times = trace.column('time')
+        positions = trace.column('position')
+        theta_at = {}
+        for k, theta in zip(trace.theta_k, trace.theta):
+            theta_at.setdefault(int(k), theta)
+        theta_msg = Float64MultiArray()
+        theta_msg.layout.dim = [MultiArrayDimension(label=','.join(trace.theta_labels),
+                                                    size=6, stride=6)]
+        joint = JointState(name=['piston'], position=[0.0], velocity=[0.0], effort=[0.0])
+        callback_ns = []
+        for k, (t, y) in enumerate(zip(times, positions)):
+            if k in theta_at:
+                theta_msg.data = [float(v) for v in theta_at[k]]
+                node._on_theta(theta_msg)
+            if k % 500 == 0:
+                node._on_diagnostics(_identifier_status())
+            joint.header.stamp = common.ns_to_stamp(int(round(t * 1e9)))
+            joint.position[0] = float(y)
+            start = time.perf_counter_ns()
+            node._on_joint(joint)
+            callback_ns.append(time.perf_counter_ns() - start)
+        cost = node._costs[:min(node.n_cycles, node._costs.size)]
+        # the pieces alone, on the last model
+        sup, pid = node.supervisor, node._pid
+        health = Health(excitation=1.0, trace_p=1.0)
+        sup_ns, pid_ns = [], []
+        theta = node._theta
+        for _ in range(2000):
+            start = time.perf_counter_ns()
+            sup.step(theta, health)
+            sup_ns.append(time.perf_counter_ns() - start)
+            start = time.perf_counter_ns()
+            pid.step(0.1, 0.1)
+            pid_ns.append(time.perf_counter_ns() - start)
+    finally:
+        node.destroy_node()
+        context.try_shutdown()
+    print(f'\nControl path of the miac node ({len(times)} recorded cycles, {seconds:g} s of '
+          f'the demo loop replayed), microseconds; the sample period is 1000 us')
+    print(f'{"":34s}{"p50":>9s}{"p90":>9s}{"p99":>9s}{"max":>10s}{"n":>8s}')
+    window = int(node._costs.size)
+    print(row(f'retune + guard + PID (last {window})', percentiles(cost)))
+    print(row('supervisor step (rule + guard)', percentiles(np.array(sup_ns) / 1e3)))
+    print(row('PID step (velocity form)', percentiles(np.array(pid_ns) / 1e3)))
+    print(row('joint-state callback incl. publish', percentiles(np.array(callback_ns) / 1e3)))
+    print(row('in the closed loop (recorded)', percentiles(trace.column('cost_us'))))
+
+
+def _identifier_status():
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    return DiagnosticArray(status=[DiagnosticStatus(
+        name='identifier: estimator', values=[KeyValue(key='excitation_min_eig', value='1'),
+                                              KeyValue(key='trace_P', value='1')])])
+
+
+def bench_lockstep(seconds: float, processes: bool) -> None:
+    """Print the closed-loop lockstep rate for each way of running the three nodes."""
+    print(f'\nClosed loop in lockstep, {seconds:g} s simulated (plant + identifier + MIAC)')
+    print(f'{"":40s}{"cycles/s":>10s}{"x real time":>13s}')
+    runs = [('one process, EventsExecutor', {}),
+            ('one process, SingleThreadedExecutor', {'single': True})]
+    if processes:
+        runs.append(('three processes over DDS', {'processes': True}))
+    for name, how in runs:
+        if how.get('processes'):
+            trace = demo.run_processes('bench', PARAMS, seconds, math.inf, {}, {})
+        elif how.get('single'):
+            os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'OFF'
+            context = Context()
+            rclpy.init(context=context, domain_id=os.getpid() % 100 + 100)
+            executor = SingleThreadedExecutor(context=context)
+            try:
+                trace = demo.run_in_process('bench', PARAMS, seconds, math.inf, {}, {},
+                                            context=context, executor=executor)
+            finally:
+                executor.shutdown()
+                context.try_shutdown()
+        else:
+            trace = demo.run_in_process('bench', PARAMS, seconds, math.inf, {}, {})
+        rate = trace.loop_rate
+        print(f'{name:40s}{rate:10.0f}{rate / 1000.0:13.2f}')
+
+
+def main() -> None:
+    """Run the benchmarks and print the tables."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--seconds', type=float, default=3.0,
+                        help='simulated seconds per closed-loop run (default 3)')
+    parser.add_argument('--processes', action='store_true',
+                        help='also measure the three-process deployment')
+    args = parser.parse_args()
+    print(f'machine: {os.cpu_count()} cores, load average '
+          f'{", ".join(f"{v:.2f}" for v in os.getloadavg())}')
+    bench_control_path(args.seconds)
+    bench_lockstep(args.seconds, args.processes)
+
+
+if __name__ == '__main__':
+    main()
