@@ -96,6 +96,7 @@ COLUMNS = ('time', 'reference', 'position', 'error', 'command', 'dither', 'kp', 
            'radius', 'source', 'saturated', 'cost_us')
 SOURCE_NAMES = ('safe', 'adapted', 'held', 'model', 'manual')
 BASELINE_MODELS = ('mean', 'last')
+NODE_NAMES = ('plant', 'identifier', 'miac', 'demo_recorder')
 READER_DEPTH = 10000
 STALL_SECONDS = 60.0
 
@@ -305,7 +306,7 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
                    change: Mapping[str, float], miac_overrides: Mapping[str, Any], *,
                    progress: bool = False, context=None, executor=None,
                    hook: Optional[Callable[[int, Dict[str, Any]], None]] = None,
-                   domain_id: Optional[int] = None) -> Trace:
+                   domain_id: Optional[int] = None, verbose: bool = True) -> Trace:
     """
     Run one scenario with the three nodes in this process, lockstep; return its Trace.
 
@@ -313,10 +314,12 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
     default a fresh isolated context with the EventsExecutor. ``hook(k, nodes)`` is called
     after every executor step with the plant's sample index and the nodes by name
     (``plant``, ``identifier``, ``miac``, ``recorder``): tests stop the identifier with it.
-    The nodes are destroyed before returning.
+    ``verbose=False`` keeps the nodes' INFO messages off stderr. The nodes are destroyed
+    before returning.
     """
     import rclpy
     from rclpy.context import Context
+    from rclpy.logging import LoggingSeverity
     from rclpy.node import Node
 
     from servo_ident.nodes.identifier import Identifier
@@ -331,6 +334,9 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
         executor = _executor(context)
     cli = ['--ros-args', '--params-file', str(params_file)]
     nodes: Dict[str, Any] = {}
+    if not verbose:
+        for name in NODE_NAMES:
+            rclpy.logging.get_logger(name).set_level(LoggingSeverity.WARN)
     try:
         nodes['plant'] = Plant(context=context, cli_args=cli,
                                parameter_overrides=_parameters({'mode': 'lockstep'}))
@@ -377,6 +383,9 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
                                                  'recorder_node')], executor, own)
         if own:
             context.try_shutdown()
+        if not verbose:
+            for name in NODE_NAMES:
+                rclpy.logging.get_logger(name).set_level(LoggingSeverity.UNSET)
 
 
 def _teardown(nodes, executor, own: bool) -> None:
@@ -682,14 +691,17 @@ def write_figures(miac: Trace, fixed: Trace, out_dir: Path, change_time: float,
     ax_y.set_ylabel('position [mm]')
     ax_y.legend(loc='upper right', fontsize=9, ncol=3)
     ax_y.set_title('Position against the reference', fontsize=10, loc='left')
-    lim = np.percentile(np.abs(1e3 * miac.column('error')[t > 0.5]), 99.5) if len(t) else 1
-    ax_e.set_ylim(-3 * lim, 3 * lim)
+    settle = 0.5 * change_time if math.isfinite(change_time) else 1.0
+    late = np.concatenate([np.abs(1e3 * tr.column('error')[tr.column('time') >= settle])
+                           for tr, _, _ in runs])
+    lim = float(np.percentile(late, 99.5)) if late.size else 1.0
+    ax_e.set_ylim(-2 * lim, 2 * lim)
     ax_e.set_ylabel('error r - y [mm]')
     ax_e.legend(loc='upper right', fontsize=9)
     ax_e.set_title('Tracking error (start-up transient clipped)', fontsize=10, loc='left')
     ax_r.set_ylabel('RMS over 1 s [mm]')
     ax_r.set_xlabel('time [s]')
-    ax_r.set_ylim(0, 3 * lim)
+    ax_r.set_ylim(0, 1.5 * lim)
     ax_r.legend(loc='upper left', fontsize=9)
     ax_r.set_title('Sliding RMS of the tracking error (dotted: plant change)', fontsize=10,
                    loc='left')
@@ -716,27 +728,36 @@ def write_figures(miac: Trace, fixed: Trace, out_dir: Path, change_time: float,
     fig = Figure(figsize=(12, 9), layout='constrained')
     axes = fig.subplots(5, 1, sharex=True, gridspec_kw={'height_ratios': (1, 1, 1, 1, 0.6)})
     for ax, col, unit in zip(axes[:3], ('kp', 'ki', 'kd'), ('1/m', '1/(m s)', 's/m')):
+        values = []
         for tr, name, color in runs:
             ax.plot(tr.column('time'), tr.column(col), color=color, linewidth=1.0, label=name)
+            values.append(tr.column(col)[tr.column('time') >= 1.0])
+        late = np.concatenate(values)
+        if late.size:      # the range after the first second: start-up spikes may leave it
+            lo, hi = np.percentile(late, [0.2, 99.8])
+            pad = 0.15 * (hi - lo) if hi > lo else max(abs(hi), 1.0) * 0.1
+            ax.set_ylim(lo - pad, hi + pad)
         ax.set_ylabel(f'{col} [{unit}]')
         ax.grid(True, alpha=0.3)
         _mark_change(ax, change_time)
     axes[0].legend(loc='upper left', fontsize=9)
     axes[0].set_title('Gains in use: parallel gains of Q (the controller also has R~, see '
-                      '/diagnostics)', fontsize=10, loc='left')
+                      '/diagnostics); range of t >= 1 s, start-up spikes clipped', fontsize=10,
+                      loc='left')
     ax = axes[3]
     for tr, name, color in runs:
         ax.plot(tr.column('time'), tr.column('radius'), color=color, linewidth=1.0,
                 label=name)
     ax.axhline(1.0, color='k', linestyle='--', linewidth=0.8, label='unit circle')
-    radius = miac.column('radius')
+    ax.legend(loc='upper left', fontsize=9, ncol=3)
+    radius = np.concatenate([tr.column('radius') for tr, _, _ in runs])
     finite = radius[np.isfinite(radius)]
     if finite.size:
-        ax.set_ylim(max(0.0, float(np.percentile(finite, 1)) - 0.01), 1.005)
+        ax.set_ylim(max(0.0, float(np.percentile(finite, 1)) - 0.01),
+                    max(1.005, min(float(np.max(finite)) + 0.005, 1.05)))
     ax.set_ylabel('pole radius')
-    ax.set_title('Largest closed-loop pole of the running gains, predicted with the '
-                 "cycle's identified model (MIAC)", fontsize=10, loc='left')
-    ax.legend(loc='lower right', fontsize=9)
+    ax.set_title('Largest closed-loop pole of the running gains, predicted with the newest '
+                 'identified model of each run', fontsize=10, loc='left')
     ax.grid(True, alpha=0.3)
     _mark_change(ax, change_time)
     ax = axes[4]
@@ -796,12 +817,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out-dir', default='demo_out', metavar='DIR',
                         help='directory for the figures and summary.json (default demo_out)')
     parser.add_argument('--quiet', action='store_true', help='no progress bar, no text')
+    parser.add_argument('--verbose', action='store_true',
+                        help="the nodes' log messages on stderr (in-process; with --processes "
+                             'they are in DIR/logs)')
 
 
 def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float = 20.0,
              change_time: Optional[float] = None, scenario: str = 'pressure_drop',
              processes: bool = False, progress: bool = True, figures: bool = True,
-             baseline_model: str = 'mean',
+             baseline_model: str = 'mean', verbose: bool = False,
              runner_options: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
     """
     Run both scenarios and write the figures and ``summary.json``; return the summary.
@@ -837,7 +861,8 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
                                  progress=progress, log_dir=out / 'logs',
                                  domain_id=unique_domain_id() + domain_offset)
         return run_in_process(label, params_file, duration, change_time, change, overrides,
-                              progress=progress, **dict(runner_options or {}))
+                              progress=progress, verbose=verbose,
+                              **dict(runner_options or {}))
 
     miac = run('MIAC', {'tuning': 'adaptive'}, 0)
     if baseline_model == 'last':
@@ -862,8 +887,12 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
         'last estimate before the change' if baseline_model == 'last' else
         f'mean estimate over [{change_time / 2.0:g}, {change_time:g}) s')
     if figures:
-        title = (f'MIAC vs fixed PID, {SCENARIO_TEXT[scenario]} at t = {change_time:g} s '
-                 f'({"processes" if processes else "in-process"}, lockstep)')
+        title = (f'MIAC vs fixed PID ({"three processes" if processes else "in-process"}, '
+                 f'lockstep); at t = {change_time:g} s: {SCENARIO_TEXT[scenario]}')
+        if len(title) > 110:
+            head, _, tail = title.partition('; ')
+            title = f'{head}\n{tail}'
+
         summary['figures'] = [p.name for p in write_figures(miac, fixed, out, change_time,
                                                             title)]
     np.savez_compressed(out / 'traces.npz', columns=np.array(COLUMNS),
@@ -923,6 +952,7 @@ def run_cli(args: argparse.Namespace) -> int:
         summary = run_demo(args.params, args.out_dir, duration=duration,
                            change_time=change_time, scenario=scenario,
                            processes=args.processes, baseline_model=baseline,
+                           verbose=args.verbose,
                            progress=not args.quiet and sys.stderr.isatty())
     except DemoError as exc:
         print(f'servo-ident: error: {exc}', file=sys.stderr)
