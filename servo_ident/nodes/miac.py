@@ -80,7 +80,7 @@ from servo_ident.control.supervision import Health, Supervisor, SupervisorConfig
 from servo_ident.control.tuning import design, RULES
 from servo_ident.estimation.regressor import ArxStructure
 from servo_ident.nodes import common
-from servo_ident.nodes.identifier import executor_factory, EXECUTORS
+from servo_ident.nodes.identifier import ArraySpec, executor_factory, EXECUTORS
 from servo_ident.reference import DITHERS, ReferenceGenerator, SHAPES
 # (flake8-import-order sorts servo_ident alphabetically among the third-party packages)
 from std_msgs.msg import Float64, Float64MultiArray, Header, MultiArrayDimension
@@ -119,16 +119,6 @@ def _numbers(v: Any) -> Optional[str]:
             for x in v):
         return f'must be a list of finite numbers (empty = none), got {v!r}'
     return None
-
-
-class ArraySpec(common.ParamSpec):
-    """A ParamSpec for an array parameter whose default may be empty (dynamically typed)."""
-
-    def descriptor(self):
-        """Return the descriptor, with dynamic typing (an empty default has no type)."""
-        desc = super().descriptor()
-        desc.dynamic_typing = True
-        return desc
 
 
 Spec = common.ParamSpec
