@@ -28,13 +28,15 @@ Both runs use ``config/demo.yaml`` (one section per node) with the plant in lock
    reference, dither, noise seed and plant change. This is the honest baseline: designed on
    the same data, with the same rule, never detuned.
 
-In-process (default) all nodes share one context and executor (``ROS_AUTOMATIC_DISCOVERY_RANGE
-= OFF``: isolated); ``--processes`` runs them as three processes (``python -m
-servo_ident.nodes.<node>``) on a fresh ``ROS_DOMAIN_ID`` with ``LOCALHOST`` discovery and records
-from this process. Written to ``--out-dir``: ``tracking.png`` (position vs reference, error,
-sliding RMS), ``command.png``, ``gains.png`` (gains, predicted pole radius, decision source),
-``identification.png`` (theta-hat, the forgetting factor, ``|e|`` and its autocorrelation:
-the paper's figures) and ``summary.json`` (:func:`summarise`), and ``traces.npz`` with the recorded arrays.
+In-process (default) all nodes share one context and executor
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=OFF``: isolated); ``--processes`` runs them as three
+processes (``python -m servo_ident.nodes.<node>``) on a fresh ``ROS_DOMAIN_ID`` with
+``LOCALHOST`` discovery and records from this process. Written to ``--out-dir``:
+``tracking.png`` (position vs reference, error, sliding RMS), ``command.png``, ``gains.png``
+(gains, predicted pole radius, decision source), the paper's figures of the identifier in
+both runs ``theta.png`` (theta-hat), ``lambda.png`` (the forgetting factor), ``errors.png``
+(``|e|`` and its autocorrelation), ``summary.json`` (:func:`summarise`) and ``traces.npz``
+(the recorded arrays).
 
 Why the change matters for a position servo: the valve flow gain grows with
 ``sqrt(p_S - p_L)``, so the velocity gain of the cylinder (the integrator of the position
@@ -59,7 +61,6 @@ import time
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
-
 
 
 def _default_params() -> Path:
@@ -379,8 +380,8 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
         bar.close(len(recorder.rows))
         return recorder.trace(label, change_time if change else math.nan, duration)
     finally:
-        _teardown([nodes.get(name) for name in ('miac', 'identifier', 'plant',
-                                                 'recorder_node')], executor, own)
+        _teardown([nodes.get(name) for name in ('miac', 'identifier', 'plant', 'recorder_node')],
+                  executor, own)
         if own:
             context.try_shutdown()
         if not verbose:
@@ -435,8 +436,9 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
     Run one scenario as three processes over DDS; record and change the plant from here.
 
     The processes run on ``domain_id`` (default a fresh one) with ``LOCALHOST`` discovery;
-    their output goes to ``log_dir/<label>_<node>.log`` (``miac_plant.log``, ...). The plant change is a set-parameters
-    call to ``/plant`` when the recorded sample time reaches ``change_time``.
+    their output goes to ``log_dir/<label>_<node>.log`` (``miac_plant.log``, ...). The plant
+    change is a set-parameters call to ``/plant`` when the recorded sample time reaches
+    ``change_time``.
     """
     import rclpy
     from rclpy.context import Context
@@ -463,6 +465,7 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
             'miac': base + [a for k, v in miac_overrides.items()
                             for a in ('-p', f'{k}:={_format_value(v)}')],
         }
+
         def start(name):
             out = subprocess.DEVNULL
             if log_dir is not None:

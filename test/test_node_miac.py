@@ -124,8 +124,9 @@ class Probe:
         counts = [len(out) for out in outputs]
         self.pub_joint.publish(msg)
         if expect_command:
-            assert self.ros.spin_until(lambda: all(len(out) > c for out, c in zip(outputs,
-                                                                                   counts)), 5.0)
+            def arrived():
+                return all(len(out) > c for out, c in zip(outputs, counts))
+            assert self.ros.spin_until(arrived, 5.0)
             self.k += 1
             return self.commands[-1]
         self.ros.spin_for(0.05)
@@ -202,8 +203,8 @@ def test_malformed_and_non_finite_joint_states_are_dropped_untouched(ros):
     probe.joint(0.1, name='rod', expect_command=False)
     assert probe.node.n_joint_nonfinite == 2
     assert probe.node.n_joint_malformed == 1
-    assert (probe.node._pid.u, probe.node.design, probe.node.n_cycles) == (pid_u, design,
-                                                                             cycles)
+    after = (probe.node._pid.u, probe.node.design, probe.node.n_cycles)
+    assert after == (pid_u, design, cycles)
     status = probe.status()
     assert status['joint_nonfinite'] == '2' and status['joint_malformed'] == '1'
 

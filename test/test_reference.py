@@ -19,7 +19,7 @@ import math
 import numpy as np
 import pytest
 
-from servo_ident.reference import dither_signal, ReferenceGenerator, reference_signal
+from servo_ident.reference import dither_signal, reference_signal, ReferenceGenerator
 
 T = np.arange(2000) * 1e-3
 
@@ -62,13 +62,13 @@ def test_generator_is_a_pure_function_of_time():
 
 
 @pytest.mark.parametrize('kwargs, words', [
-    (dict(shape='ramp'), 'shape must be one of'),
-    (dict(shape='sine', frequency=0.0), 'frequency must be positive'),
-    (dict(shape='multisine', frequencies=()), 'at least one frequency'),
-    (dict(shape='sine', offset=math.nan), 'offset must be finite'),
-    (dict(dither='chirp'), 'dither must be one of'),
-    (dict(dither='prbs', dither_amplitude=-0.1), 'dither amplitude must be >= 0'),
-    (dict(dither='prbs', dither_amplitude=0.1, dither_clock=0.0), 'dither clock'),
+    ({'shape': 'ramp'}, 'shape must be one of'),
+    ({'shape': 'sine', 'frequency': 0.0}, 'frequency must be positive'),
+    ({'shape': 'multisine', 'frequencies': ()}, 'at least one frequency'),
+    ({'shape': 'sine', 'offset': math.nan}, 'offset must be finite'),
+    ({'dither': 'chirp'}, 'dither must be one of'),
+    ({'dither': 'prbs', 'dither_amplitude': -0.1}, 'dither amplitude must be >= 0'),
+    ({'dither': 'prbs', 'dither_amplitude': 0.1, 'dither_clock': 0.0}, 'dither clock'),
 ])
 def test_invalid_arguments_raise_with_the_reason(kwargs, words):
     with pytest.raises(ValueError, match=words):
