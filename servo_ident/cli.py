@@ -24,7 +24,8 @@ Verbs:
 * ``paper DATA --out-dir DIR`` (alias ``report``) - the seed paper's analysis in one go:
   RLS, WRLS and AWRLS overlaid, the batch LS reference, validation and the order comparison,
   written as figures, CSV files and ``summary.json``;
-* ``demo`` - the closed-loop MIAC demo on the simulated stand (:mod:`servo_ident.demo`).
+* ``demo`` - the closed-loop MIAC demo on the simulated stand (:mod:`servo_ident.demo`);
+* ``watch`` - a live terminal view of the running nodes (:mod:`servo_ident.watch`).
 
 DATA is a CSV file with a header row or a rosbag2 recording (see :mod:`servo_ident.data_io`).
 Exit status: 0 on success, 1 for bad or unreadable data (or an output that cannot be
@@ -41,7 +42,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from servo_ident import demo
+from servo_ident import demo, watch_view
 from servo_ident.data_io import load_samples, SampleRecord
 from servo_ident.estimation import (ArxStructure, make_estimator, method_options, METHODS,
                                     run_batch)
@@ -310,6 +311,14 @@ def build_parser() -> argparse.ArgumentParser:
                     'once from the nominal model; write figures and summary.json.')
     demo.add_arguments(p)
     p.set_defaults(func=demo.run_cli)
+
+    p = verbs.add_parser(
+        'watch', help='live terminal view of theta-hat, gains, tracking and health',
+        description='Subscribe to the running nodes and show theta-hat, lambda, the errors, '
+                    'the MIAC gains and decision, the plant state, /diagnostics and the rate '
+                    'of every topic, refreshed in place; Ctrl-C quits.')
+    watch_view.add_arguments(p)
+    p.set_defaults(func=cmd_watch)
     return parser
 
 
@@ -832,6 +841,15 @@ def _print_paper(rec, structure, split, theta_ls, ls_val, results, rows, out) ->
     print()
     print(_orders_table(rows))
     print(f'\nreport written to {out}/')
+
+
+def cmd_watch(args) -> int:
+    """Run ``servo-ident watch`` (rclpy is imported only here)."""
+    try:
+        from servo_ident import watch
+    except ImportError as err:
+        raise CliError(f'watch needs rclpy and the ROS 2 message packages: {err}', 1) from None
+    return watch.run(args)
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
