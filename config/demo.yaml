@@ -25,7 +25,9 @@ plant:
     mode: lockstep              # advance when the MIAC's command for the sample arrives
     seed: 0                     # the same noise in both runs
     initial_position: 0.1       # mid-stroke, at rest
-    lockstep_timeout: 0.1       # wall s to wait for a command before holding the last one
+    lockstep_timeout: 5.0       # wall s to wait for a command before holding the last one:
+                                # long, because a late command is applied to the next sample
+                                # and delays every later one (a busy machine stalls > 0.1 s)
     publish_pressures: false    # not used by the demo (saves two messages per sample)
     supply_pressure: 1.0e+7     # 10 MPa nominal
     supply_tau: 0.03            # regulated supply: a setpoint change settles in ~0.1 s

@@ -215,6 +215,7 @@ class Recorder:
         self.lam: List[float] = []
         self.error: List[float] = []
         self.status: Dict[str, str] = {}
+        self.statuses: Dict[str, Dict[str, str]] = {}
         self.first_wall = math.nan
         self.last_wall = math.nan
         node.create_subscription(Float64MultiArray, '/servo/miac/state', self._on_state, qos)
@@ -245,9 +246,11 @@ class Recorder:
 
     def _on_diagnostics(self, msg) -> None:
         for s in msg.status:
+            fields = {kv.key: kv.value for kv in s.values}
+            fields['_message'] = s.message
+            self.statuses[s.name] = fields
             if s.name == 'miac: controller':
-                self.status = {kv.key: kv.value for kv in s.values}
-                self.status['_message'] = s.message
+                self.status = fields
 
     def trace(self, label: str, change_time: float, duration: float) -> Trace:
         """Return the recording as a :class:`Trace`, cut at ``duration``."""
@@ -261,9 +264,12 @@ class Recorder:
         theta = np.array(self.theta[:m_all], dtype=float).reshape(m_all, -1)
         labels = self.theta_labels or [f'theta{i + 1}' for i in range(theta.shape[1])]
         wall = self.last_wall - self.first_wall if len(state) > 1 else math.nan
+        plant = self.statuses.get('plant: test stand', {})
+        keys = ('lockstep_timeouts', 'commands', 'nonfinite_dropped', 'watchdog_trips')
+        extra = {key: _parsed(plant[key]) for key in keys if key in plant}
         return Trace(label, state, k[:m_all], theta, np.array(self.lam[:m_all]),
                      np.array(self.error[:m_all]), labels, dict(self.status), wall,
-                     change_time)
+                     change_time, {'plant': extra})
 
 
 # ------------------------------------------------------------------------ running
@@ -597,6 +603,7 @@ def metrics(trace: Trace, change_time: float, duration: float,
             out[key] = _parsed(status[key])
     out['rejections'] = {k[len('rejections: '):]: _parsed(v) for k, v in status.items()
                          if k.startswith('rejections: ')}
+    out['plant'] = dict(trace.extra.get('plant', {}))
     return out
 
 
@@ -939,6 +946,11 @@ def report_lines(summary: Mapping[str, Any]) -> List[str]:
                  f'the model predicted unstable: {m.get("unstable_applied_cycles", "n/a")}')
     lines.append(f'per-cycle cost (retune + guard + PID): median {m["cost_median_us"]:.0f} us, '
                  f'p99 {m["cost_p99_us"]:.0f} us, max {m["cost_max_us"]:.0f} us')
+    for run, r in (('MIAC', m), ('fixed PID', f)):
+        timeouts = r.get('plant', {}).get('lockstep_timeouts', 0)
+        if timeouts:
+            lines.append(f'WARNING: {run} run: {timeouts} lockstep timeouts: the plant held a '
+                         'command, and each one delays every later command by a sample')
     return lines
 
 
