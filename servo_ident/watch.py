@@ -15,7 +15,8 @@
 """
 ``servo-ident watch``: a live terminal view of a running servo_ident system (issue 6, item 3).
 
-    servo-ident watch [--rate HZ] [--once] [--duration S] [--domain-id N] [--<role>-topic NAME]
+    servo-ident watch [--rate HZ] [--once] [--duration S] [--domain-id N] [--light]
+                      [--window S] [--stale S] [--width COLS] [--ascii] [--<role>-topic NAME]
 
 The :class:`Watcher` node subscribes to the topic contract (design.md) with the publishers'
 QoS (reliable for the sample and monitoring streams and /diagnostics, sensor-data QoS for the
@@ -25,11 +26,16 @@ redraws :func:`~servo_ident.watch_view.render` in place (ANSI cursor home + clea
 of each line) on a terminal, or prints one snapshot per refresh when the output is a pipe or
 a file. Ctrl-C ends it quietly with status 0.
 
-The watcher is a reader only: it publishes nothing and changes no parameter, so starting
-or stopping it never disturbs the loop (beyond the DDS cost of one more reader).
+The watcher is a reader only: it publishes nothing and changes no parameter. It is not free,
+though: with all nine per-sample streams at ~500 Hz (lockstep demo) it takes about 30 % of a
+core here (~65 us per message: DDS, EventsExecutor, deserialisation, the model), which a
+CPU-bound loop on this 2-core machine feels. ``--light`` subscribes to /diagnostics only and
+shows what the nodes report there (theta, lambda, the error RMS, gains, plant state) at
+about 2 Hz, for about 1 % of a core.
 """
 
 import contextlib
+import itertools
 import os
 import re
 import shutil
@@ -48,7 +54,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
 
 from servo_ident.nodes import common
-from servo_ident.watch_view import fmt, render, Status, topics_of, WatchState
+from servo_ident.watch_view import fmt, LIGHT, render, Status, topics_of, WatchState
 # (flake8-import-order sorts servo_ident alphabetically among the third-party packages)
 from std_msgs.msg import Float64, Float64MultiArray
 
@@ -56,6 +62,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 ONCE_CAP = 10.0
 #: Seconds between two checks of ``--once``'s end condition.
 SETTLE_CHECK = 0.05
+_instances = itertools.count()
 _COLOURS = {'WARN': '33', 'ERROR': '31', 'STALE': '31', 'TRIPPED': '31', 'never': '2'}
 _COLOUR_RE = re.compile(r'\[(WARN|ERROR|STALE)\]|\b(STALE|TRIPPED|never)\b')
 
@@ -73,7 +80,8 @@ class Watcher(Node):
     Parameters
     ----------
     state
-        The model the callbacks feed (``state.topics`` names the topics).
+        The model the callbacks feed (``state.topics`` names the topics, only the roles in
+        ``state.subscribed`` are subscribed to).
     clock
         Receive clock in seconds (default ``time.monotonic``).
     joint
@@ -85,7 +93,8 @@ class Watcher(Node):
 
     def __init__(self, state: WatchState, clock: Callable[[], float] = time.monotonic,
                  joint: str = 'piston', **kwargs) -> None:
-        super().__init__(f'servo_ident_watch_{os.getpid()}', **kwargs)
+        n = next(_instances)
+        super().__init__(f'servo_ident_watch_{os.getpid()}' + (f'_{n}' if n else ''), **kwargs)
         self.state = state
         self._now = clock
         self._joint = joint
@@ -107,7 +116,7 @@ class Watcher(Node):
         )
         self.subscriptions_by_role = {
             role: self.create_subscription(msg_type, topics[role], callback, qos)
-            for msg_type, role, callback, qos in subs}
+            for msg_type, role, callback, qos in subs if role in state.subscribed}
 
     def _cached_labels(self, role: str, msg: Float64MultiArray) -> tuple:
         dims = msg.layout.dim
@@ -335,7 +344,8 @@ def run(args) -> int:
         text = os.environ.get('ROS_DOMAIN_ID', '').strip() or '0'
         domain = int(text) if text.isdigit() else None
     state = WatchState(topics=topics_of(args), window=args.window, stale_after=args.stale,
-                       domain_id=domain)
+                       domain_id=domain, subscribed=LIGHT if args.light else None,
+                       trend_period=1.0 if args.light else 0.5)  # (diagnostics: ~2 Hz)
     ascii_only = args.ascii or not _encodes(sys.stdout, '\u2588')
     try:
         return watch(state, screen, rate, duration=args.duration, once=args.once,

@@ -213,6 +213,9 @@ class WatchState:
         Receive-clock time the watch started (for the uptime in the header).
     domain_id
         ROS domain shown in the header.
+    subscribed
+        The roles the watcher subscribes to (None: all). Quantities of a role not
+        subscribed (or never heard) are taken from /diagnostics where a node reports them.
 
     """
 
@@ -223,12 +226,13 @@ class WatchState:
     trend_points: int = 60
     started: float = 0.0
     domain_id: Optional[int] = None
+    subscribed: Optional[Sequence[str]] = None
 
     def __post_init__(self) -> None:
         for name, value in (('window', self.window), ('stale_after', self.stale_after)):
             if not value > 0.0:
                 raise ValueError(f'{name} must be > 0 s, got {value}')
-        unknown = sorted(set(self.topics) - set(TOPICS))
+        unknown = sorted((set(self.topics) | set(self.subscribed or ())) - set(TOPICS))
         if unknown:
             raise ValueError(f'unknown topic roles {unknown} (known: {", ".join(TOPICS)})')
         self.topics = {role: self.topics.get(role, default)
@@ -252,13 +256,21 @@ class WatchState:
         self.tracking_trend = Trend(self.trend_period, self.trend_points, rms=True)
         self.tracking_source = ''
         self.statuses: Dict[str, Status] = {}
+        self.subscribed = tuple(TOPICS if self.subscribed is None else self.subscribed)
+        #: Roles whose values last came from /diagnostics instead of their topic.
+        self.from_diagnostics: set = set()
+        self.error_rms_reported = math.nan   # the identifier's, over its whiteness window
+        self.error_samples_reported = ''
 
     # -- inputs (one per topic role) ---------------------------------------------------
 
     def on_theta(self, now: float, values: Sequence[float],
                  labels: Sequence[str] = ()) -> None:
         """Take an estimate; ``labels`` name its elements (layout label split at commas)."""
-        self.stats['theta'].note(now)
+        self._heard('theta', now)
+        self._set_theta(now, values, labels)
+
+    def _set_theta(self, now: float, values: Sequence[float], labels: Sequence[str]) -> None:
         theta = tuple(values)
         if len(labels) != len(theta):
             labels = self._diagnosed_labels(len(theta))
@@ -276,26 +288,26 @@ class WatchState:
 
     def on_lambda(self, now: float, value: float) -> None:
         """Take the forgetting factor of the latest update."""
-        self.stats['lambda'].note(now)
+        self._heard('lambda', now)
         self.lam = value
 
     def on_error(self, now: float, value: float) -> None:
         """Take one a-priori prediction error."""
-        self.stats['error'].note(now)
+        self._heard('error', now)
         if math.isfinite(value):
             self.errors.push(now, value)
 
     def on_gains(self, now: float, values: Sequence[float],
                  labels: Sequence[str] = ()) -> None:
         """Take the MIAC gains in use."""
-        self.stats['gains'].note(now)
+        self._heard('gains', now)
         self.gains = tuple(values)
         if len(labels) == len(self.gains):
             self.gain_labels = tuple(labels)
 
     def on_reference(self, now: float, value: float) -> None:
         """Take the position reference; without the MIAC record, e = r - latest position."""
-        self.stats['reference'].note(now)
+        self._heard('reference', now)
         self.reference = value
         if not self._miac_state_fresh(now) and math.isfinite(self.position):
             self._track(now, value - self.position, 'r - y')
@@ -303,13 +315,13 @@ class WatchState:
     def on_joint_state(self, now: float, position: float, velocity: float = math.nan,
                        force: float = math.nan) -> None:
         """Take the plant's measured position, velocity and load force."""
-        self.stats['joint_states'].note(now)
+        self._heard('joint_states', now)
         self.position, self.velocity, self.force = position, velocity, force
 
     def on_miac_state(self, now: float, values: Sequence[float],
                       labels: Sequence[str]) -> None:
         """Take the MIAC's per-cycle record: its error is the exact tracking error."""
-        self.stats['miac_state'].note(now)
+        self._heard('miac_state', now)
         record = dict(zip(labels, values))
         if 'command' in record:
             self.command = record['command']
@@ -320,14 +332,52 @@ class WatchState:
         """Take a chamber pressure [Pa]; ``chamber`` is ``'a'`` or ``'b'``."""
         if chamber not in ('a', 'b'):
             raise ValueError(f"chamber must be 'a' or 'b', got {chamber!r}")
-        self.stats['pressure_' + chamber].note(now)
+        self._heard('pressure_' + chamber, now)
         setattr(self, 'pressure_' + chamber, value)
 
     def on_diagnostics(self, now: float, statuses: Sequence[Status]) -> None:
         """Take a DiagnosticArray's statuses (each replaces the one of its name)."""
-        self.stats['diagnostics'].note(now)
+        self._heard('diagnostics', now)
         for status in statuses:
             self.statuses[status.name] = status
+            self._fill_from(status, now)
+
+    def _heard(self, role: str, now: float) -> None:
+        self.stats[role].note(now)
+        self.from_diagnostics.discard(role)
+
+    def _silent(self, role: str) -> bool:
+        """Return True when ``role``'s own topic has never been heard."""
+        return self.stats[role].count == 0
+
+    def _fill_from(self, status: Status, now: float) -> None:
+        """Take what a node reports on /diagnostics for the roles whose topics are silent."""
+        v, filled = status.values, self.from_diagnostics
+        if status.name.startswith('identifier') and 'theta' in v:
+            if self._silent('theta'):
+                theta = [_number(x) for x in v['theta'].split(',')]
+                self._set_theta(now, theta, v.get('labels', '').split(','))
+                filled.add('theta')
+            if self._silent('lambda') and 'lambda' in v:
+                self.lam = _number(v['lambda'])
+                filled.add('lambda')
+            self.error_rms_reported = _number(v.get('error_rms'))
+            self.error_samples_reported = v.get('whiteness_samples', '')
+        elif status.name.startswith('miac') and 'kp' in v and self._silent('gains'):
+            self.gains = tuple(_number(v.get(k)) for k in ('kp', 'ki', 'kd'))
+            filled.add('gains')
+        elif status.name.startswith('plant') and 'position' in v:
+            if self._silent('joint_states'):
+                self.position = _number(v['position'])
+                self.velocity = _number(v.get('velocity'))
+                filled.add('joint_states')
+            for chamber in ('a', 'b'):
+                if self._silent('pressure_' + chamber):
+                    setattr(self, 'pressure_' + chamber, _number(v.get('pressure_' + chamber)))
+                    filled.add('pressure_' + chamber)
+            if self._silent('miac_state'):
+                self.command = _number(v.get('applied_command'))
+                filled.add('miac_state')
 
     def _miac_state_fresh(self, now: float) -> bool:
         return self.stats['miac_state'].age(now) <= self.stale_after
@@ -431,6 +481,7 @@ def _stale_note(state: WatchState, roles: Sequence[str], now: float, room: int) 
 
     When they do not fit in ``room`` characters, the counts only ('STALE: 2 topics').
     """
+    roles = [r for r in roles if r in state.subscribed]
     waiting = [state.stats[r].name for r in roles if state.stats[r].last is None]
     stale = [(state.stats[r].name, state.stats[r].age(now)) for r in roles
              if state.stats[r].last is not None and state.stale(r, now)]
@@ -458,7 +509,7 @@ def _identifier_section(out: _Lines, state: WatchState, now: float, ascii_only: 
     bank = state.status('identifier: order bank')
     if bank:
         model += f', best order {bank.values.get("best_order", "?")}'
-    out.add(f'  theta  {model}')
+    out.add(f'  theta  {model}' + _via(state, 'theta'))
     if state.theta is not None:
         name_w = max(len(lab) for lab in state.theta_labels) if state.theta_labels else 5
         spark_w = max(out.width - (4 + name_w + 2 + 13 + 2), 0)
@@ -467,9 +518,13 @@ def _identifier_section(out: _Lines, state: WatchState, now: float, ascii_only: 
             if spark_w >= 8:
                 line += '  ' + sparkline(trend.series(now), spark_w, ascii_only)
             out.add(line)
-    out.add(f'  lambda {fmt(state.lam, ".6f")}    a-priori error RMS '
-            f'{fmt(state.errors.rms(now), ".3e")}  max {fmt(state.errors.peak(now), ".3e")}'
-            f'  ({state.window:g} s)')
+    if state.stats['error'].count or not math.isfinite(state.error_rms_reported):
+        error = (f'{fmt(state.errors.rms(now), ".3e")}  max {fmt(state.errors.peak(now), ".3e")}'
+                 f'  ({state.window:g} s)')
+    else:
+        error = (f'{fmt(state.error_rms_reported, ".3e")}  (reported, last '
+                 f'{state.error_samples_reported or "?"} samples)')
+    out.add(f'  lambda {fmt(state.lam, ".6f")}    a-priori error RMS {error}')
     if v:
         outside = _number(v.get('whiteness_fraction_outside'))
         white = v.get('whiteness', '?')
@@ -488,6 +543,11 @@ def _identifier_section(out: _Lines, state: WatchState, now: float, ascii_only: 
         out.add('         ' + '  '.join(f'{k} {c}' for k, c in counters if c is not None))
 
 
+def _via(state: WatchState, role: str) -> str:
+    """Return the marker of values taken from /diagnostics instead of their topic."""
+    return '   (from /diagnostics)' if role in state.from_diagnostics else ''
+
+
 def _sum_fields(values: Mapping[str, str], *keys: str) -> Optional[str]:
     numbers = [_number(values[k]) for k in keys if k in values]
     if not numbers:
@@ -502,7 +562,7 @@ def _miac_section(out: _Lines, state: WatchState, now: float, ascii_only: bool) 
     out.rule('MIAC', _stale_note(state, ('gains', 'reference'), now, out.width - 20))
     gains = '  '.join(f'{lab} {fmt(g, ".5g")}'
                       for lab, g in zip(state.gain_labels, state.gains or ()))
-    line = f'  gains  {gains or "-"}'
+    line = f'  gains  {gains or "-"}' + _via(state, 'gains')
     if v:
         line += (f'    source {v.get("source", "?")}  trusted {v.get("trusted", "?")}  '
                  f'radius {fmt(_number(v.get("predicted_radius")), ".4f")}')
@@ -519,8 +579,9 @@ def _miac_section(out: _Lines, state: WatchState, now: float, ascii_only: bool) 
     source = {'miac': '/servo/miac/state', 'r - y': 'r - latest y'}.get(
         state.tracking_source, '')
     out.add(f'  tracking  ref {fmt(state.reference, ".5f", "m")}  pos '
-            f'{fmt(state.position, ".5f", "m")}  error RMS {fmt(state.tracking.rms(now), ".3e")}'
-            f'  max {fmt(state.tracking.peak(now), ".3e")} m'
+            f'{fmt(state.position, ".5f", "m")}  error RMS '
+            f'{fmt(state.tracking.rms(now), ".3e", "m")}  max '
+            f'{fmt(state.tracking.peak(now), ".3e", "m")}'
             + (f'  ({source})' if source else ''))
     series = state.tracking_trend.series(now)
     finite = [x for x in series if math.isfinite(x)]
@@ -536,14 +597,11 @@ def _plant_section(out: _Lines, state: WatchState, now: float) -> None:
     out.rule('plant', _stale_note(state, ('joint_states',), now, out.width - 20))
     out.add(f'  position {fmt(state.position, ".5f", "m")}   velocity '
             f'{fmt(state.velocity, ".4f", "m/s")}   force {fmt(state.force, ".1f", "N")}'
-            f'   command {fmt(state.command, ".4f")}')
-    pa, pb, origin = state.pressure_a, state.pressure_b, ''
-    if math.isnan(pa) and math.isnan(pb) and v:
-        pa, pb = _number(v.get('pressure_a')), _number(v.get('pressure_b'))
-        origin = '  (from /diagnostics)' if math.isfinite(pa) else ''
+            f'   command {fmt(state.command, ".4f")}' + _via(state, 'joint_states'))
     supply = _number(v.get('supply_pressure')) if v else math.nan
-    out.add(f'  pressure A {fmt(pa / 1e5, ".2f", "bar")}   B {fmt(pb / 1e5, ".2f", "bar")}'
-            f'   supply {fmt(supply / 1e5, ".2f", "bar")}{origin}')
+    out.add(f'  pressure A {fmt(state.pressure_a / 1e5, ".2f", "bar")}   B '
+            f'{fmt(state.pressure_b / 1e5, ".2f", "bar")}   supply '
+            f'{fmt(supply / 1e5, ".2f", "bar")}' + _via(state, 'pressure_a'))
     if v:
         watchdog = ('TRIPPED, valve centred' if v.get('watchdog_active') == 'True' else 'ok')
         out.add(f'  watchdog {watchdog} ({v.get("watchdog_trips", "?")} trips)   late '
@@ -567,7 +625,9 @@ def _topics_section(out: _Lines, state: WatchState, now: float) -> None:
     out.rule('topics', f'rates over {state.window:g} s')
     name_w = max(len(st.name) for st in state.stats.values())
     for role, st in state.stats.items():
-        if st.last is None:
+        if role not in state.subscribed:
+            mark, rate = 'off', '-'
+        elif st.last is None:
             mark, rate = 'never', '-'
         else:
             mark = 'STALE' if state.stale(role, now) else 'ok'
@@ -651,10 +711,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'terminal)')
     parser.add_argument('--ascii', action='store_true',
                         help='draw the sparklines with ASCII characters only')
+    parser.add_argument('--light', action='store_true',
+                        help='subscribe to /diagnostics only, not to the per-sample streams: '
+                             "the values come from the nodes' status (about 2 Hz), without "
+                             'rates, tracking error or force; for a loop that must not share '
+                             'its CPU with the viewer')
     g = parser.add_argument_group('topic names')
     for role, (default, what) in TOPICS.items():
         g.add_argument(f'--{role.replace("_", "-")}-topic', dest=f'topic_{role}',
                        default=default, metavar='NAME', help=f'{what} (default {default})')
+
+
+#: The roles ``--light`` subscribes to.
+LIGHT = ('diagnostics',)
 
 
 def topics_of(args: argparse.Namespace) -> Dict[str, str]:

@@ -33,8 +33,8 @@ import numpy as np
 import pytest
 
 from servo_ident import cli
-from servo_ident.watch_view import (render, SPARK, sparkline, Status, TopicStats, Trend,
-                                    WatchState, Window)
+from servo_ident.watch_view import (LIGHT, render, SPARK, sparkline, Status, TopicStats,
+                                    Trend, WatchState, Window)
 
 MIAC_LABELS = ('time', 'reference', 'position', 'error', 'command', 'dither')
 IDENT_FIELDS = {
@@ -121,7 +121,7 @@ def test_render_shows_every_quantity_of_a_synthetic_state():
     assert 'source adapted  trusted True  radius 0.8765' in text
     assert 'decision  accepted: rate-limited to 50 % of the step' in text
     assert 'last rejection  rejected: poor excitation (t = 1.25 s)' in text
-    assert (f'error RMS {oracle["track_rms"]:.3e}  max {oracle["track_max"]:.3e} m  '
+    assert (f'error RMS {oracle["track_rms"]:.3e} m  max {oracle["track_max"]:.3e} m  '
             '(/servo/miac/state)') in text
     assert '|e| RMS trend ' in text
     # plant, with the stale pressures still shown and marked in the topic table
@@ -155,6 +155,35 @@ def test_render_marks_stale_sections_and_waits_for_silent_topics():
     empty = render(WatchState(), 100, now=0.0)
     assert 'no identifier status on /diagnostics yet' in empty
     assert 'waiting for 3 topics' in empty and '(none yet)' in empty
+
+
+def test_light_mode_takes_the_values_from_diagnostics_and_marks_them():
+    state = WatchState(subscribed=LIGHT, started=0.0)
+    ident = dict(IDENT_FIELDS, theta='-1.5,0.5,0.0123', labels='a1,a2,b1', error_rms='2.5e-05',
+                 whiteness_samples='500', **{'lambda': '0.97'})
+    plant = dict(PLANT_FIELDS, position='0.105', velocity='0.0125', pressure_a='5.5e6',
+                 pressure_b='4.25e6', applied_command='0.375')
+    miac = dict(MIAC_FIELDS, kp='12.5', ki='3.25', kd='0.0625')
+    state.on_diagnostics(1.0, [Status('identifier: estimator', 0, 'identifying', ident, 1.0),
+                               Status('miac: controller', 0, 'adapted gains', miac, 1.0),
+                               Status('plant: test stand', 0, 'running', plant, 1.0)])
+    assert state.theta == (-1.5, 0.5, 0.0123) and state.theta_labels == ('a1', 'a2', 'b1')
+    assert state.from_diagnostics == {'theta', 'lambda', 'gains', 'joint_states',
+                                      'pressure_a', 'pressure_b', 'miac_state'}
+    text = render(state, 120, now=1.0)
+    assert '4321 updates   (from /diagnostics)' in text
+    assert 'lambda 0.970000    a-priori error RMS 2.500e-05  (reported, last 500 samples)' \
+        in text
+    assert 'gains  kp 12.5  ki 3.25  kd 0.0625   (from /diagnostics)' in text
+    assert 'position 0.10500 m   velocity 0.0125 m/s   force -   command 0.3750   (from ' \
+        in text
+    assert 'pressure A 55.00 bar   B 42.50 bar' in text
+    lines = text.splitlines()
+    assert [line.split()[2] for line in lines if line.startswith('  /servo/')] == ['off'] * 9
+    assert 'waiting for' not in text   # no subscription, no waiting
+    state.on_lambda(2.0, 0.5)   # a topic heard wins over the report
+    state.on_diagnostics(2.0, [Status('identifier: estimator', 0, 'identifying', ident, 2.0)])
+    assert state.lam == 0.5 and 'lambda' not in state.from_diagnostics
 
 
 def test_the_ascii_sparkline_has_no_block_characters():
@@ -313,6 +342,8 @@ def test_watcher_receives_every_message_type(ros):
     assert (got.level, got.message, got.values) == (1, 'watchdog', {'mode': 'x'})
     text = render(state, 100)
     assert '0.03125' in text and 'pressure A 60.00 bar   B 30.00 bar' in text
+    light = ros.add(Watcher, state=WatchState(subscribed=LIGHT))
+    assert list(light.subscriptions_by_role) == ['diagnostics']
 
 
 # ------------------------------------------------------------------------ the command
