@@ -31,6 +31,7 @@ import argparse
 from collections import deque
 from dataclasses import dataclass, field
 import math
+import textwrap
 from typing import Deque, Dict, List, Mapping, Optional, Sequence, Tuple
 
 #: Role -> (default topic, what it carries). Every name can be overridden on the command line.
@@ -466,6 +467,16 @@ class _Lines:
     def add(self, text: str = '') -> None:
         self.lines.append(text.rstrip()[:self.width])
 
+    def wrap(self, head: str, text: str, max_lines: int = 2) -> None:
+        """Add ``head + text``, wrapped under the head on at most ``max_lines`` lines."""
+        room = max(self.width - len(head), 10)
+        parts = textwrap.wrap(text, room) or ['']
+        if len(parts) > max_lines:
+            parts = parts[:max_lines - 1] + [textwrap.shorten(
+                ' '.join(parts[max_lines - 1:]), room, placeholder=' ...')]
+        for i, part in enumerate(parts):
+            self.add((head if i == 0 else ' ' * len(head)) + part)
+
     def rule(self, title: str, note: str = '') -> None:
         head = f'{title} '
         tail = f' {note}' if note else ''
@@ -475,30 +486,34 @@ class _Lines:
         return '\n'.join(self.lines) + '\n'
 
 
-def _stale_note(state: WatchState, roles: Sequence[str], now: float, room: int) -> str:
+def _section_note(state: WatchState, roles: Sequence[str], now: float, room: int,
+                  reported: Sequence[str] = ()) -> str:
     """
-    Return the 'STALE <topic> 3.2 s' / 'waiting for <topic>' markers of a section.
+    Return the rule's note of a section: stale or silent topics, values from /diagnostics.
 
-    When they do not fit in ``room`` characters, the counts only ('STALE: 2 topics').
+    'STALE <topic> 3.2 s' / 'waiting for <topic>' per subscribed role; when they do not fit
+    in ``room`` characters, the counts only ('STALE: 2 topics').
     """
     roles = [r for r in roles if r in state.subscribed]
     waiting = [state.stats[r].name for r in roles if state.stats[r].last is None]
     stale = [(state.stats[r].name, state.stats[r].age(now)) for r in roles
              if state.stats[r].last is not None and state.stale(r, now)]
+    via = ['values from /diagnostics'] if state.from_diagnostics & set(reported) else []
     notes = [f'STALE {name} {age:.1f} s' for name, age in stale]
     notes += [f'waiting for {name}' for name in waiting]
-    text = '; '.join(notes)
+    text = '; '.join(notes + via)
     if len(text) <= room:
         return text
     short = [f'STALE: {len(stale)} topic{"s" * (len(stale) > 1)}'] if stale else []
     short += [f'waiting for {len(waiting)} topic{"s" * (len(waiting) > 1)}'] if waiting else []
-    return '; '.join(short)
+    return '; '.join(short + via)
 
 
 def _identifier_section(out: _Lines, state: WatchState, now: float, ascii_only: bool) -> None:
     st = state.status('identifier: estimator') or state.status('identifier')
     v = st.values if st else {}
-    out.rule('identifier', _stale_note(state, ('theta', 'lambda', 'error'), now, out.width - 20))
+    out.rule('identifier', _section_note(state, ('theta', 'lambda', 'error'), now,
+                                         out.width - 20, ('theta', 'lambda')))
     if v:
         model = (f'{v.get("method", "?")} ARX({v.get("na", "?")},{v.get("nb", "?")},'
                  f'{v.get("delay", "?")}) '
@@ -509,7 +524,7 @@ def _identifier_section(out: _Lines, state: WatchState, now: float, ascii_only: 
     bank = state.status('identifier: order bank')
     if bank:
         model += f', best order {bank.values.get("best_order", "?")}'
-    out.add(f'  theta  {model}' + _via(state, 'theta'))
+    out.add(f'  theta   {model}')
     if state.theta is not None:
         name_w = max(len(lab) for lab in state.theta_labels) if state.theta_labels else 5
         spark_w = max(out.width - (4 + name_w + 2 + 13 + 2), 0)
@@ -524,28 +539,26 @@ def _identifier_section(out: _Lines, state: WatchState, now: float, ascii_only: 
     else:
         error = (f'{fmt(state.error_rms_reported, ".3e")}  (reported, last '
                  f'{state.error_samples_reported or "?"} samples)')
-    out.add(f'  lambda {fmt(state.lam, ".6f")}    a-priori error RMS {error}')
+    out.add(f'  lambda  {fmt(state.lam, ".6f")}   a-priori error RMS {error}')
     if v:
         outside = _number(v.get('whiteness_fraction_outside'))
         white = v.get('whiteness', '?')
         if math.isfinite(outside):
-            white += f' ({100 * outside:.0f} % of lags outside)'
+            white += f' ({100 * outside:.0f} % of lags out)'
         excited = v.get('excited', 'n/a')
-        out.add(f'  health whiteness {white}   excitation '
+        out.add(f'  health  {white}   excitation '
                 f'{fmt(_number(v.get("excitation_min_eig")), ".3g")}'
                 + ('' if excited == 'n/a' else f' (excited {excited})')
-                + f'   trace(P) {fmt(_number(v.get("trace_P")), ".4g")}')
-        counters = [('rejected', _sum_fields(v, 'rejected_nonfinite', 'rejected_estimator')),
-                    ('malformed', v.get('malformed')), ('unmatched', v.get('unmatched')),
-                    ('gaps', v.get('gaps')), ('late', v.get('late')),
-                    ('out of order', v.get('out_of_order')),
-                    ('reinit', v.get('reinitialised'))]
-        out.add('         ' + '  '.join(f'{k} {c}' for k, c in counters if c is not None))
-
-
-def _via(state: WatchState, role: str) -> str:
-    """Return the marker of values taken from /diagnostics instead of their topic."""
-    return '   (from /diagnostics)' if role in state.from_diagnostics else ''
+                + f'   trace(P) {fmt(_number(v.get("trace_P")), ".3g")}')
+        always = [('rejected', _sum_fields(v, 'rejected_nonfinite', 'rejected_estimator')),
+                  ('malformed', v.get('malformed'))]
+        if_any = [('unmatched', v.get('unmatched')), ('gaps', v.get('gaps')),
+                  ('late', v.get('late')), ('out of order', v.get('out_of_order')),
+                  ('reinit', v.get('reinitialised'))]
+        counts = [(k, c) for k, c in always if c is not None]
+        counts += [(k, c) for k, c in if_any if c not in (None, '0')]
+        out.add('  counts  ' + '  '.join(f'{k} {c}' for k, c in counts)
+                + ('  (others 0)' if len(counts) < len(always) + len(if_any) else ''))
 
 
 def _sum_fields(values: Mapping[str, str], *keys: str) -> Optional[str]:
@@ -559,30 +572,28 @@ def _sum_fields(values: Mapping[str, str], *keys: str) -> Optional[str]:
 def _miac_section(out: _Lines, state: WatchState, now: float, ascii_only: bool) -> None:
     st = state.status('miac')
     v = st.values if st else {}
-    out.rule('MIAC', _stale_note(state, ('gains', 'reference'), now, out.width - 20))
+    out.rule('MIAC', _section_note(state, ('gains', 'reference'), now, out.width - 20,
+                                   ('gains',)))
     gains = '  '.join(f'{lab} {fmt(g, ".5g")}'
                       for lab, g in zip(state.gain_labels, state.gains or ()))
-    line = f'  gains  {gains or "-"}' + _via(state, 'gains')
+    out.add(f'  gains   {gains or "-"}')
     if v:
-        line += (f'    source {v.get("source", "?")}  trusted {v.get("trusted", "?")}  '
-                 f'radius {fmt(_number(v.get("predicted_radius")), ".4f")}')
-    out.add(line)
-    if v:
-        out.add(f'  decision  {v.get("last_decision", "-")}')
-        if v.get('last_rejection'):
-            out.add(f'  last rejection  {v["last_rejection"]} (t = '
-                    f'{fmt(_number(v.get("last_rejection_time")), ".2f")} s)')
-        out.add(f'  cycles {v.get("cycles", "?")}  accepted {v.get("accepted_cycles", "?")}  '
-                f'rejected {v.get("rejected_cycles", "?")}  saturated '
-                f'{v.get("saturated_cycles", "?")}  cost median '
+        out.add(f'  source  {v.get("source", "?")}   trusted {v.get("trusted", "?")}   '
+                f'predicted radius {fmt(_number(v.get("predicted_radius")), ".4f")}   cost '
                 f'{fmt(_number(v.get("cost_median_us")), ".0f")} us')
-    source = {'miac': '/servo/miac/state', 'r - y': 'r - latest y'}.get(
+        out.wrap('  decision  ', v.get('last_decision', '-'))
+        if v.get('last_rejection'):
+            out.wrap('  last rejection  ', f'{v["last_rejection"]} (t = '
+                     f'{fmt(_number(v.get("last_rejection_time")), ".2f")} s)')
+        out.add(f'  cycles  {v.get("cycles", "?")}   accepted {v.get("accepted_cycles", "?")}'
+                f'   rejected {v.get("rejected_cycles", "?")}   saturated '
+                f'{v.get("saturated_cycles", "?")}')
+    source = {'miac': 'error from /servo/miac/state', 'r - y': 'error = r - latest y'}.get(
         state.tracking_source, '')
-    out.add(f'  tracking  ref {fmt(state.reference, ".5f", "m")}  pos '
-            f'{fmt(state.position, ".5f", "m")}  error RMS '
-            f'{fmt(state.tracking.rms(now), ".3e", "m")}  max '
-            f'{fmt(state.tracking.peak(now), ".3e", "m")}'
-            + (f'  ({source})' if source else ''))
+    out.add(f'  tracking  ref {fmt(state.reference, ".5f", "m")}   pos '
+            f'{fmt(state.position, ".5f", "m")}' + (f'   ({source})' if source else ''))
+    out.add(f'  error     RMS {fmt(state.tracking.rms(now), ".3e", "m")}   max '
+            f'{fmt(state.tracking.peak(now), ".3e", "m")}   ({state.window:g} s)')
     series = state.tracking_trend.series(now)
     finite = [x for x in series if math.isfinite(x)]
     if finite:
@@ -594,24 +605,27 @@ def _miac_section(out: _Lines, state: WatchState, now: float, ascii_only: bool) 
 def _plant_section(out: _Lines, state: WatchState, now: float) -> None:
     st = state.status('plant')
     v = st.values if st else {}
-    out.rule('plant', _stale_note(state, ('joint_states',), now, out.width - 20))
+    out.rule('plant', _section_note(state, ('joint_states',), now, out.width - 20,
+                                    ('joint_states', 'pressure_a', 'pressure_b')))
     out.add(f'  position {fmt(state.position, ".5f", "m")}   velocity '
             f'{fmt(state.velocity, ".4f", "m/s")}   force {fmt(state.force, ".1f", "N")}'
-            f'   command {fmt(state.command, ".4f")}' + _via(state, 'joint_states'))
+            f'   command {fmt(state.command, ".4f")}')
     supply = _number(v.get('supply_pressure')) if v else math.nan
-    out.add(f'  pressure A {fmt(state.pressure_a / 1e5, ".2f", "bar")}   B '
+    line = (f'  pressure A {fmt(state.pressure_a / 1e5, ".2f", "bar")}   B '
             f'{fmt(state.pressure_b / 1e5, ".2f", "bar")}   supply '
-            f'{fmt(supply / 1e5, ".2f", "bar")}' + _via(state, 'pressure_a'))
+            f'{fmt(supply / 1e5, ".2f", "bar")}')
     if v:
-        watchdog = ('TRIPPED, valve centred' if v.get('watchdog_active') == 'True' else 'ok')
+        line += f'   t {fmt(_number(v.get("time")), ".2f", "s")} {v.get("mode", "")}'
+    out.add(line)
+    if v:
+        watchdog = 'TRIPPED' if v.get('watchdog_active') == 'True' else 'ok'
         out.add(f'  watchdog {watchdog} ({v.get("watchdog_trips", "?")} trips)   late '
                 f'commands {v.get("late_commands", "?")}   lockstep timeouts '
-                f'{v.get("lockstep_timeouts", "?")}   dropped {v.get("nonfinite_dropped", "?")}'
-                f'   t = {fmt(_number(v.get("time")), ".2f", "s")}   {v.get("mode", "")}')
+                f'{v.get("lockstep_timeouts", "?")}   dropped {v.get("nonfinite_dropped", "?")}')
 
 
 def _diagnostics_section(out: _Lines, state: WatchState, now: float) -> None:
-    out.rule('diagnostics', _stale_note(state, ('diagnostics',), now, out.width - 20))
+    out.rule('diagnostics', _section_note(state, ('diagnostics',), now, out.width - 20))
     if not state.statuses:
         out.add('  (none yet)')
     name_w = min(max((len(n) for n in state.statuses), default=0), 32)

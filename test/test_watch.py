@@ -112,22 +112,22 @@ def test_render_shows_every_quantity_of_a_synthetic_state():
     assert set(spark_a2) == {SPARK[3]}
     assert (f'a-priori error RMS {oracle["error_rms"]:.3e}  max {oracle["error_max"]:.3e}'
             in text)
-    assert 'lambda 0.980000' in text
-    assert 'whiteness white (4 % of lags outside)' in text
-    assert 'excitation 1.5e-06' in text and 'trace(P) 123.4' in text
-    assert 'rejected 3  malformed 0  unmatched 5  gaps 3' in text
+    assert 'lambda  0.980000' in text
+    assert 'health  white (4 % of lags out)   excitation 1.5e-06   trace(P) 123' in text
+    assert 'counts  rejected 3  malformed 0  unmatched 5  gaps 3  (others 0)' in text
     # MIAC
-    assert 'gains  kp 12.5  ki 3.25  kd 0.0625' in text
-    assert 'source adapted  trusted True  radius 0.8765' in text
+    assert 'gains   kp 12.5  ki 3.25  kd 0.0625' in text
+    assert 'source  adapted   trusted True   predicted radius 0.8765   cost 321 us' in text
     assert 'decision  accepted: rate-limited to 50 % of the step' in text
     assert 'last rejection  rejected: poor excitation (t = 1.25 s)' in text
-    assert (f'error RMS {oracle["track_rms"]:.3e} m  max {oracle["track_max"]:.3e} m  '
-            '(/servo/miac/state)') in text
+    assert 'pos 0.09980 m   (error from /servo/miac/state)' in text
+    assert f'RMS {oracle["track_rms"]:.3e} m   max {oracle["track_max"]:.3e} m   (2 s)' in text
     assert '|e| RMS trend ' in text
     # plant, with the stale pressures still shown and marked in the topic table
     assert 'force 321.5 N   command 0.2500' in text
-    assert 'pressure A 55.00 bar   B 42.50 bar   supply 100.00 bar' in text
-    assert 'watchdog TRIPPED, valve centred (2 trips)   late commands 4' in text
+    assert 'pressure A 55.00 bar   B 42.50 bar   supply 100.00 bar   t 12.50 s lockstep' \
+        in text
+    assert 'watchdog TRIPPED (2 trips)   late commands 4' in text
     topic = {line.split()[0]: line for line in lines if line.startswith('  /')}
     assert topic['/servo/pressure_a'].split()[3] == 'STALE'
     assert topic['/servo/reference'].split()[2] == 'never'
@@ -171,19 +171,40 @@ def test_light_mode_takes_the_values_from_diagnostics_and_marks_them():
     assert state.from_diagnostics == {'theta', 'lambda', 'gains', 'joint_states',
                                       'pressure_a', 'pressure_b', 'miac_state'}
     text = render(state, 120, now=1.0)
-    assert '4321 updates   (from /diagnostics)' in text
-    assert 'lambda 0.970000    a-priori error RMS 2.500e-05  (reported, last 500 samples)' \
-        in text
-    assert 'gains  kp 12.5  ki 3.25  kd 0.0625   (from /diagnostics)' in text
-    assert 'position 0.10500 m   velocity 0.0125 m/s   force -   command 0.3750   (from ' \
-        in text
-    assert 'pressure A 55.00 bar   B 42.50 bar' in text
     lines = text.splitlines()
+    for title in ('identifier', 'MIAC', 'plant'):
+        rule = next(line for line in lines if line.startswith(title + ' -'))
+        assert rule.endswith('- values from /diagnostics')
+    assert 'lambda  0.970000   a-priori error RMS 2.500e-05  (reported, last 500 samples)' \
+        in text
+    assert 'gains   kp 12.5  ki 3.25  kd 0.0625' in text
+    assert 'position 0.10500 m   velocity 0.0125 m/s   force -   command 0.3750' in text
+    assert 'pressure A 55.00 bar   B 42.50 bar' in text
     assert [line.split()[2] for line in lines if line.startswith('  /servo/')] == ['off'] * 9
     assert 'waiting for' not in text   # no subscription, no waiting
     state.on_lambda(2.0, 0.5)   # a topic heard wins over the report
     state.on_diagnostics(2.0, [Status('identifier: estimator', 0, 'identifying', ident, 2.0)])
     assert state.lam == 0.5 and 'lambda' not in state.from_diagnostics
+
+
+def test_long_reasons_wrap_under_their_heading():
+    state, now, _ = synthetic_state()
+    reason = 'rejected: ' + ' '.join(f'word{i}' for i in range(40))
+    state.statuses['miac: controller'].values['last_decision'] = reason
+    lines = render(state, 60, now=now).splitlines()
+    at = next(i for i, line in enumerate(lines) if line.startswith('  decision  '))
+    assert lines[at + 1].startswith(' ' * 12 + 'word') and lines[at + 1].endswith(' ...')
+    assert not lines[at + 2].startswith(' ' * 12)   # two lines at most
+
+
+def test_theta_labels_come_from_diagnostics_when_the_layout_has_none():
+    state = WatchState()
+    state.on_diagnostics(0.0, [Status('identifier: estimator', 0, '', {'labels': 'a1,b1'},
+                                      0.0)])
+    state.on_theta(0.1, [1.0, 2.0])
+    assert state.theta_labels == ('a1', 'b1')
+    state.on_theta(0.2, [1.0, 2.0, 3.0])
+    assert state.theta_labels == ('theta[0]', 'theta[1]', 'theta[2]')
 
 
 def test_the_ascii_sparkline_has_no_block_characters():
