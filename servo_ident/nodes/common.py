@@ -20,6 +20,7 @@ validate them in an on-set callback that returns a reason, convert messages at t
 and delegate every computation to the ROS-free algorithm packages.
 """
 
+import argparse
 from dataclasses import dataclass
 import math
 import sys
@@ -35,6 +36,7 @@ from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedE
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
 
 #: Sample streams (u, y, command): reliable, so no sample is silently lost, small queue.
 SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
@@ -101,6 +103,16 @@ class ParamSpec:
         return None
 
 
+class ArraySpec(ParamSpec):
+    """A ParamSpec for an array parameter whose default is empty (dynamically typed)."""
+
+    def descriptor(self) -> ParameterDescriptor:
+        """Return the descriptor, with dynamic typing (an empty default has no type)."""
+        desc = super().descriptor()
+        desc.dynamic_typing = True
+        return desc
+
+
 def declare(node: Node, specs: Iterable[ParamSpec]) -> None:
     """Declare every spec on ``node`` (overrides from YAML / ``cli_args`` apply)."""
     for spec in specs:
@@ -139,6 +151,25 @@ def on_set_validator(specs: Iterable[ParamSpec],
 def values(node: Node, specs: Iterable[ParamSpec]) -> dict:
     """Return the current value of every spec'd parameter, by name."""
     return {s.name: node.get_parameter(s.name).value for s in specs}
+
+
+def configure(node: Node, specs: Sequence[ParamSpec],
+              cross_check: Callable[[Mapping[str, Any]], Optional[str]],
+              config_problem: Callable[[Mapping[str, Any]], Optional[str]]) -> dict:
+    """
+    Register the on-set validator, declare ``specs`` and return the checked start-up values.
+
+    The validator goes in first, so it also vets the overrides at declare time (style.md);
+    ``config_problem`` then checks the combination of the start-up values and a reason
+    raises ValueError, which :func:`run` turns into one line and exit 2.
+    """
+    node.add_on_set_parameters_callback(on_set_validator(specs, cross_check=cross_check))
+    declare(node, specs)
+    cfg = values(node, specs)
+    problem = config_problem(cfg)
+    if problem:
+        raise ValueError(problem)
+    return cfg
 
 
 def stamp_to_ns(stamp: Time) -> int:
@@ -206,6 +237,79 @@ def run(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None,
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+
+
+EXECUTORS = ('events', 'single')
+
+
+class SpinningEventsExecutor:
+    """
+    rclpy's EventsExecutor (C++, Jazzy: rclpy.experimental) with a spin() that ends.
+
+    It dispatches about three times the u/y pair rate of the SingleThreadedExecutor
+    (bench/bench_identifier.py) because it does not rebuild a wait set for every callback.
+    Its own ``spin()`` in the Jazzy wheels does not return after SIGINT (the context is shut
+    down but the loop keeps running); ``spin_once`` raises ExternalShutdownException as the
+    other executors do, so :meth:`spin` loops on it. A RuntimeError raised while the context
+    is going down (seen at SIGINT) ends the loop too; one raised while it is up propagates.
+    """
+
+    def __init__(self) -> None:
+        from rclpy.experimental import EventsExecutor
+        self._executor = EventsExecutor()
+
+    def add_node(self, node: Node) -> None:
+        """Add a node to the executor."""
+        self._executor.add_node(node)
+
+    def spin(self) -> None:
+        """Dispatch callbacks until the context is shut down."""
+        while rclpy.ok():
+            try:
+                self._executor.spin_once(timeout_sec=0.1)
+            except RuntimeError:
+                if rclpy.ok():
+                    raise
+                break
+
+    def shutdown(self) -> None:
+        """Shut the executor down and release it before the nodes and the context go."""
+        if self._executor is not None:
+            self._executor.shutdown()
+            self._executor = None
+
+
+def executor_factory(name: str) -> Optional[Callable[[], Any]]:
+    """Return the executor class for ``--executor`` (None = :func:`run`'s default)."""
+    if name != 'events':
+        return None
+    try:
+        from rclpy.experimental import EventsExecutor  # noqa: F401
+    except ImportError:
+        return None
+    return SpinningEventsExecutor
+
+
+def main_with_executor_option(node_class: Callable[..., Node], description: str,
+                              args: Optional[Sequence[str]] = None) -> int:
+    """
+    Run ``node_class`` like :func:`run`, with an ``--executor events|single`` option.
+
+    The option is read from the non-ROS arguments; a ``--ros-args`` part that rcl cannot
+    parse (e.g. a params file that is not YAML) is one line and exit 2, like a bad value.
+    """
+    argv = list(sys.argv if args is None else args)
+    prog = getattr(node_class, 'executable', node_class.__name__)
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument('--executor', choices=EXECUTORS, default='events',
+                        help="events (default, fastest) or single (rclpy's "
+                        'SingleThreadedExecutor)')
+    try:
+        opts = parser.parse_args(remove_ros_args(argv)[1:])
+    except RuntimeError as exc:  # rcl's RCLInvalidROSArgsError
+        print(f'{prog}: error: {one_line(exc)}', file=sys.stderr)
+        return 2
+    return run(node_class, argv, executor_factory=executor_factory(opts.executor))
 
 
 def one_line(exc: BaseException) -> str:

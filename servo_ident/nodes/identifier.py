@@ -38,20 +38,16 @@ Services: ``~/reset`` (std_srvs/Trigger: back to theta0/P0) and ``~/enable``
 (std_srvs/SetBool: false freezes adaptation, the node keeps predicting; it sets ``enabled``).
 """
 
-import argparse
 import array
 import math
 import os
-import sys
 import time
-from typing import Any, Callable, Mapping, Optional
+from typing import Any, Mapping, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
 from servo_ident.estimation.adf import ADF_FORMULAS, ADF_ORDERS
@@ -69,16 +65,6 @@ from std_srvs.srv import SetBool, Trigger
 
 FIELDS = ('position', 'velocity', 'effort')
 STATE_KIND = 'identifier'
-
-
-class ArraySpec(common.ParamSpec):
-    """A ParamSpec for an array parameter whose default is empty (dynamically typed)."""
-
-    def descriptor(self):
-        """Return the descriptor, with dynamic typing (an empty default has no type)."""
-        desc = super().descriptor()
-        desc.dynamic_typing = True
-        return desc
 
 
 def _positive(v: float) -> Optional[str]:
@@ -138,8 +124,8 @@ SPECS = (
          '(>= na + nb).', 1, 1_000_000),
     Spec('p0', 1e6, 'Initial covariance P0 = p0 I (> 0; 1e3 to 1e9 typical).', 0.0, 1e15,
          check=_positive),
-    ArraySpec('theta0', [], 'Initial estimate [a1..a_na, b1..b_nb] (na + nb numbers); '
-              'empty = zeros.', check=_numbers),
+    common.ArraySpec('theta0', [], 'Initial estimate [a1..a_na, b1..b_nb] (na + nb numbers); '
+                     'empty = zeros.', check=_numbers),
     Spec('trace_max', 0.0, 'Bound on trace(P): P is scaled down when it grows beyond it '
          '(anti wind-up); 0 = off. Not for ngrad / window.', 0.0, 1e15),
     Spec('enabled', True, 'Adapt the estimate; false freezes theta and P while the node '
@@ -160,9 +146,9 @@ SPECS = (
          'at shutdown; empty = off.', read_only=True),
     Spec('state_save_period', 10.0, 'Wall seconds between periodic state saves; 0 = only '
          'at shutdown.', 0.0, 86400.0),
-    ArraySpec('orders', [], 'Order bank: one estimator per order n (ARX(n, n, delay), same '
-              'method) on the same stream, best order by AIC and whiteness on '
-              '/diagnostics and ~best_order; empty = off.', check=_orders),
+    common.ArraySpec('orders', [], 'Order bank: one estimator per order n (ARX(n, n, delay), same '
+                     'method) on the same stream, best order by AIC and whiteness on '
+                     '/diagnostics and ~best_order; empty = off.', check=_orders),
     Spec('sample_time', 0.001, 'Sample period of the stamps in seconds, for gap detection '
          'and reordering; 0 = off (pairs used in completion order).', 0.0, 10.0),
     Spec('buffer', 50, 'Reorder window in sample periods: how late a sample may arrive and '
@@ -276,13 +262,7 @@ class Identifier(Node):
         super().__init__('identifier', **kwargs)
         self._ready = False
         self._closed = False
-        self.add_on_set_parameters_callback(
-            common.on_set_validator(SPECS, cross_check=self._cross_check))
-        common.declare(self, SPECS)
-        cfg = common.values(self, SPECS)
-        problem = config_problem(cfg)
-        if problem:
-            raise ValueError(problem)
+        cfg = common.configure(self, SPECS, self._cross_check, config_problem)
         self._cfg = cfg
         self.n_nonfinite = 0
         self._n_received = 0
@@ -697,61 +677,10 @@ class Identifier(Node):
             self.get_logger().info(f'state saved to {self._state_file}')
 
 
-EXECUTORS = ('events', 'single')
-
-
-class SpinningEventsExecutor:
-    """
-    rclpy's EventsExecutor (C++, Jazzy: rclpy.experimental) with a spin() that ends.
-
-    It dispatches about three times the u/y pair rate of the SingleThreadedExecutor
-    (bench/bench_identifier.py) because it does not rebuild a wait set for every callback.
-    Its own ``spin()`` in the Jazzy wheels does not return after SIGINT (the context is shut
-    down but the loop keeps running); ``spin_once`` raises ExternalShutdownException as the
-    other executors do, so :meth:`spin` loops on it.
-    """
-
-    def __init__(self) -> None:
-        from rclpy.experimental import EventsExecutor
-        self._executor = EventsExecutor()
-
-    def add_node(self, node: Node) -> None:
-        """Add a node to the executor."""
-        self._executor.add_node(node)
-
-    def spin(self) -> None:
-        """Dispatch callbacks until the context is shut down."""
-        while rclpy.ok():
-            self._executor.spin_once(timeout_sec=0.1)
-
-    def shutdown(self) -> None:
-        """Shut the executor down and release it before the nodes and the context go."""
-        if self._executor is not None:
-            self._executor.shutdown()
-            self._executor = None
-
-
-def executor_factory(name: str) -> Optional[Callable[[], Any]]:
-    """Return the executor class for ``--executor`` (None = common.run's default)."""
-    if name != 'events':
-        return None
-    try:
-        from rclpy.experimental import EventsExecutor  # noqa: F401
-    except ImportError:
-        return None
-    return SpinningEventsExecutor
-
-
 def main(args=None) -> int:
     """Run the identifier node (``ros2 run servo_ident identifier [--executor single]``)."""
-    argv = list(sys.argv if args is None else args)
-    parser = argparse.ArgumentParser(prog='identifier', description='On-line ARX '
-                                     'identification of the servo drive (ROS 2 node).')
-    parser.add_argument('--executor', choices=EXECUTORS, default='events',
-                        help="events (default, fastest) or single (rclpy's "
-                        'SingleThreadedExecutor)')
-    opts = parser.parse_args(remove_ros_args(argv)[1:])
-    return common.run(Identifier, argv, executor_factory=executor_factory(opts.executor))
+    return common.main_with_executor_option(
+        Identifier, 'On-line ARX identification of the servo drive (ROS 2 node).', args)
 
 
 if __name__ == '__main__':

@@ -55,11 +55,9 @@ thresholds can be changed at run time; manual gains that the identified model pr
 unstable are refused with the predicted pole radius as the reason.
 """
 
-import argparse
 import array
 import math
 import re
-import sys
 import time
 from typing import Any, Dict, Mapping, Optional
 
@@ -68,7 +66,6 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
 from servo_ident.control.closed_loop import spectral_radius
@@ -80,7 +77,6 @@ from servo_ident.control.supervision import Health, Supervisor, SupervisorConfig
 from servo_ident.control.tuning import design, RULES
 from servo_ident.estimation.regressor import ArxStructure
 from servo_ident.nodes import common
-from servo_ident.nodes.identifier import ArraySpec, executor_factory, EXECUTORS
 from servo_ident.reference import DITHERS, ReferenceGenerator, SHAPES
 # (flake8-import-order sorts servo_ident alphabetically among the third-party packages)
 from std_msgs.msg import Float64, Float64MultiArray, Header, MultiArrayDimension
@@ -132,8 +128,8 @@ SPECS = (
          'applied once to model_theta, then frozen (the fixed-PID baseline); manual = kp, '
          'ki, kd.', choices=TUNINGS),
     Spec('rule', 'pole_placement', 'Tuning rule (tuning.md).', choices=tuple(RULES)),
-    ArraySpec('model_theta', [], 'tuning = model: the model [a1..a_na, b1..b_nb] the rule '
-              'is applied to once; empty = none.', check=_numbers),
+    common.ArraySpec('model_theta', [], 'tuning = model: the model [a1..a_na, b1..b_nb] the rule '
+                     'is applied to once; empty = none.', check=_numbers),
     Spec('na', 3, 'Number of a coefficients of the identified model.', 1, 20,
          read_only=True),
     Spec('nb', 3, 'Number of b coefficients of the identified model.', 1, 20,
@@ -385,13 +381,7 @@ class Miac(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('miac', **kwargs)
         self._ready = False
-        self.add_on_set_parameters_callback(
-            common.on_set_validator(SPECS, cross_check=self._cross_check))
-        common.declare(self, SPECS)
-        cfg = common.values(self, SPECS)
-        problem = config_problem(cfg)
-        if problem:
-            raise ValueError(problem)
+        cfg = common.configure(self, SPECS, self._cross_check, config_problem)
         self._cfg: Dict[str, Any] = cfg
         self._structure = structure_of(cfg)
         self._T0 = cfg['sample_time']
@@ -856,18 +846,9 @@ def _number(text: Optional[str]) -> float:
 
 def main(args=None) -> int:
     """Run the MIAC node (``ros2 run servo_ident miac [--executor single]``)."""
-    argv = list(sys.argv if args is None else args)
-    parser = argparse.ArgumentParser(prog='miac', description='Model identification adaptive '
-                                     'position control of the servo drive (ROS 2 node).')
-    parser.add_argument('--executor', choices=EXECUTORS, default='events',
-                        help="events (default, fastest) or single (rclpy's "
-                        'SingleThreadedExecutor)')
-    try:
-        opts = parser.parse_args(remove_ros_args(argv)[1:])
-    except RuntimeError as exc:  # rcl's RCLInvalidROSArgsError: e.g. a YAML that does not parse
-        print(f'miac: error: {common.one_line(exc)}', file=sys.stderr)
-        return 2
-    return common.run(Miac, argv, executor_factory=executor_factory(opts.executor))
+    return common.main_with_executor_option(
+        Miac, 'Model identification adaptive position control of the servo drive (ROS 2 '
+        'node).', args)
 
 
 if __name__ == '__main__':

@@ -155,13 +155,7 @@ class Plant(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('plant', **kwargs)
         self._ready = False
-        self.add_on_set_parameters_callback(
-            common.on_set_validator(SPECS, cross_check=self._cross_check))
-        common.declare(self, SPECS)
-        cfg = common.values(self, SPECS)
-        problem = config_problem(cfg)
-        if problem:
-            raise ValueError(problem)
+        cfg = common.configure(self, SPECS, self._cross_check, config_problem)
         self._cfg: Dict[str, Any] = cfg
         params = plant_params(cfg)
         started = time.monotonic()
