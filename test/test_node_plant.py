@@ -169,6 +169,28 @@ def test_lockstep_timeout_holds_the_previous_command_and_the_watchdog_centres(ro
     assert rig.applied[-1].position[0] == dac_output(0.1, 16)
 
 
+def test_a_late_answer_after_a_lockstep_timeout_does_not_shift_later_commands(ros):
+    # the controller misses sample 10 and sends its answer only after sample 11 came: that
+    # stale answer must not be applied to sample 11 (nor shift every later command by one)
+    def value(k):
+        return 0.01 * (k % 40) - 0.2
+
+    def policy(k, msg):
+        if k == 10:
+            return None
+        if k == 11:
+            rig.send(value(10))
+        return value(k)
+
+    rig = Rig(ros, policy=policy, mode='lockstep', lockstep_timeout=0.02, command_timeout=1.0)
+    rig.spin_until_samples(40)
+    applied = [m.position[0] for m in rig.applied[:40]]
+    expected = [dac_output(value(k), 16) for k in range(40)]
+    expected[10] = expected[9]  # timed out: the previous command held
+    assert applied == expected
+    assert rig.node.n_timeouts == 1 and rig.node.n_stale == 1
+
+
 def test_non_finite_commands_are_dropped_and_counted(ros):
     bad = {10: float('nan'), 11: float('inf'), 12: -float('inf')}
 

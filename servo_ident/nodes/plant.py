@@ -39,9 +39,11 @@ Time modes (design.md "Time"):
 - ``lockstep``: the plant publishes sample ``k`` (``/clock`` = ``t_k`` first), waits for
   the first command that arrives after that, applies it over ``[t_k, t_k+1)`` and publishes
   sample ``k + 1`` at once; if none arrives within ``lockstep_timeout`` wall seconds it holds
-  the previous command (counted). Stamps start at 0. Every other node runs with
-  ``use_sim_time``. Lockstep starts once a joint-state subscriber and a command publisher
-  are present (or after ``lockstep_wait``).
+  the previous command (counted), and the late answer to that sample, when it comes, is
+  counted as stale and not applied to a later sample (the controller answers every sample
+  in order, so the plant counts the answers it is owed). Stamps start at 0. Every other
+  node runs with ``use_sim_time``. Lockstep starts once a joint-state subscriber and a
+  command publisher are present (or after ``lockstep_wait``).
 
 Watchdog: when no valid command has come for ``command_timeout`` seconds of plant time
 (samples times ``T_s``; in lockstep the wall time spent waiting out ``lockstep_timeout`` counts
@@ -172,6 +174,8 @@ class Plant(Node):
         self.n_saturated = 0         # commands outside -1..1 (the D/A saturates them)
         self.n_late = 0              # realtime: samples without a fresh command
         self.n_timeouts = 0          # lockstep: samples advanced after lockstep_timeout
+        self.n_stale = 0             # lockstep: late answers to samples already timed out
+        self._owed = 0               # lockstep: published samples not answered yet
         self.n_watchdog = 0          # watchdog trips
         self.n_resync = 0            # realtime: overdue samples skipped (machine too slow)
         self._command = 0.0
@@ -278,8 +282,17 @@ class Plant(Node):
             self.watchdog_active = False
             self.get_logger().info(f'commands again at t = {self._stand.t:.4f} s: watchdog '
                                    f'released')
-        if self._lockstep and self._awaiting:
-            self._advance()
+        if self._lockstep:
+            if self._owed > 1:
+                # the late answer to a sample that timed out: applying it to the current
+                # sample would shift every later command by one sample; it only updates the
+                # value held on the next timeout
+                self._owed -= 1
+                self.n_stale += 1
+                return
+            self._owed = 0
+            if self._awaiting:
+                self._advance()
 
     def _held_command(self) -> float:
         """Return the command for the current sample, centring the valve on a timeout."""
@@ -334,6 +347,7 @@ class Plant(Node):
         stamp = common.ns_to_stamp(self._t0_ns + meas.k * self._ts_ns)
         self._pub_clock.publish(ClockMsg(clock=stamp))
         self._awaiting = True
+        self._owed += 1
         self._fresh = False
         self._published_at = time.monotonic()
         self._publish_readings(meas, stamp)
@@ -343,6 +357,8 @@ class Plant(Node):
         """Apply the command for the current sample, then publish the next sample."""
         self._awaiting = False
         meas = self._stand.step(self._held_command())
+        if self.watchdog_active:
+            self._owed = 0  # the controller counts as absent: nothing it sent is owed
         self._applied_msg.header.stamp = common.ns_to_stamp(self._t0_ns + meas.k * self._ts_ns)
         self._applied_msg.position[0] = meas.applied_command
         self._pub_applied.publish(self._applied_msg)
@@ -410,7 +426,8 @@ class Plant(Node):
             'watchdog_active': self.watchdog_active, 'watchdog_trips': self.n_watchdog,
             'commands': self.n_commands, 'nonfinite_dropped': self.n_nonfinite,
             'saturated': self.n_saturated, 'late_commands': self.n_late,
-            'lockstep_timeouts': self.n_timeouts, 'resynced_samples': self.n_resync,
+            'lockstep_timeouts': self.n_timeouts, 'stale_commands': self.n_stale,
+            'resynced_samples': self.n_resync,
             'applied_command': self.last.applied_command if self.last else 0.0,
             'position': float(x[4]), 'velocity': float(x[5]),
             'pressure_a': float(x[2]), 'pressure_b': float(x[3]),
