@@ -74,3 +74,4 @@ miac:
     publish_state: true         # /servo/miac/state every cycle (the demo records it)
     diagnostics_period: 0.5     # [s sample time] between /diagnostics
     cost_window: 1000           # cycles in the cost statistics (median / max us)
+    record: ''                  # rosbag2 directory of what the MIAC publishes; '' = off

@@ -21,6 +21,7 @@ plant:
                                 # subscriber and a command publisher
     publish_pressures: true     # [run time] publish /servo/pressure_a, /servo/pressure_b
     diagnostics_period: 0.5     # [run time] plant s between /diagnostics (>= 1 per wall s)
+    record: ''                  # rosbag2 directory of what the plant publishes; '' = off
 
     # --- supply and tank (plant.md eq. 5) --------------------------------------------------
     supply_pressure: 1.0e+7     # [run time] p_S [Pa] (setpoint of the regulated supply) [1e5, 4e7]

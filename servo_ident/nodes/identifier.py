@@ -50,6 +50,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
+from servo_ident import recording
 from servo_ident.estimation.adf import ADF_FORMULAS, ADF_ORDERS
 from servo_ident.estimation.base import Estimator
 from servo_ident.estimation.health import Excitation, ResidualWindow
@@ -161,6 +162,7 @@ SPECS = (
     Spec('y_field', 'position', 'JointState field holding y.', choices=FIELDS),
     Spec('diagnostics_period', 0.5, 'Seconds of sample time between /diagnostics messages.',
          0.001, 3600.0),
+    recording.record_spec('theta, lambda, error and /diagnostics'),
 )
 
 #: Changes that alter the model or its signals: the estimator starts again from theta0, P0.
@@ -293,16 +295,21 @@ class Identifier(Node):
         self._apply_enabled()  # after the restore: `enabled` wins over the saved flag
 
         qos = common.SAMPLE_QOS
-        self._pub_theta = self.create_publisher(Float64MultiArray, '/servo/ident/theta',
-                                                common.MONITOR_QOS)
-        self._pub_lambda = self.create_publisher(Float64, '/servo/ident/lambda',
-                                                 common.MONITOR_QOS)
-        self._pub_error = self.create_publisher(Float64, '/servo/ident/error',
-                                                common.MONITOR_QOS)
+        self._recorder = recording.open_for(self, cfg['record'])
+
+        def tap(publisher):
+            return recording.tap(self._recorder, self, publisher)
+
+        self._pub_theta = tap(self.create_publisher(Float64MultiArray, '/servo/ident/theta',
+                                                    common.MONITOR_QOS))
+        self._pub_lambda = tap(self.create_publisher(Float64, '/servo/ident/lambda',
+                                                     common.MONITOR_QOS))
+        self._pub_error = tap(self.create_publisher(Float64, '/servo/ident/error',
+                                                    common.MONITOR_QOS))
         self._pub_best = self.create_publisher(Int32, '/servo/ident/best_order',
                                                common.MONITOR_QOS)
-        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics',
-                                               common.DIAGNOSTICS_QOS)
+        self._pub_diag = tap(self.create_publisher(DiagnosticArray, '/diagnostics',
+                                                   common.DIAGNOSTICS_QOS))
         self.create_subscription(JointState, '/servo/applied_command', self._on_u, qos)
         self.create_subscription(JointState, '/servo/joint_states', self._on_y, qos)
         self.create_service(Trigger, '~/reset', self._on_reset)
@@ -669,12 +676,14 @@ class Identifier(Node):
         return True
 
     def close(self) -> None:
-        """Save the state one last time (called by common.run and the test harness)."""
+        """Save the state one last time and close the bag (common.run, test harness)."""
         if self._closed:
             return
         self._closed = True
         if self._state_file and self.save() and self.context.ok():
             self.get_logger().info(f'state saved to {self._state_file}')
+        if self._recorder is not None:
+            self._recorder.close()
 
 
 def main(args=None) -> int:

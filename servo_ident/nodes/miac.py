@@ -68,6 +68,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+from servo_ident import recording
 from servo_ident.control.closed_loop import spectral_radius
 from servo_ident.control.design import Design, DesignRejected
 from servo_ident.control.model import ArxModel
@@ -228,6 +229,7 @@ SPECS = (
          0.001, 3600.0),
     Spec('cost_window', 1000, 'Cycles in the cost statistics on /diagnostics.',
          1, 1_000_000),
+    recording.record_spec('command, reference, gains, state and /diagnostics'),
 )
 
 #: Parameters of the reference generator.
@@ -447,15 +449,20 @@ class Miac(Node):
         self._state = array.array('d', [0.0] * len(STATE_LABELS))
 
         qos = common.SAMPLE_QOS
-        self._pub_command = self.create_publisher(Float64, '/servo/command', qos)
-        self._pub_reference = self.create_publisher(Float64, '/servo/reference',
-                                                    common.MONITOR_QOS)
-        self._pub_gains = self.create_publisher(Float64MultiArray, '/servo/miac/gains',
-                                                common.MONITOR_QOS)
-        self._pub_state = self.create_publisher(Float64MultiArray, '/servo/miac/state',
-                                                STATE_QOS)
-        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics',
-                                               common.DIAGNOSTICS_QOS)
+        self._recorder = recording.open_for(self, cfg['record'])
+
+        def tap(publisher):
+            return recording.tap(self._recorder, self, publisher)
+
+        self._pub_command = tap(self.create_publisher(Float64, '/servo/command', qos))
+        self._pub_reference = tap(self.create_publisher(Float64, '/servo/reference',
+                                                        common.MONITOR_QOS))
+        self._pub_gains = tap(self.create_publisher(Float64MultiArray, '/servo/miac/gains',
+                                                    common.MONITOR_QOS))
+        self._pub_state = tap(self.create_publisher(Float64MultiArray, '/servo/miac/state',
+                                                    STATE_QOS))
+        self._pub_diag = tap(self.create_publisher(DiagnosticArray, '/diagnostics',
+                                                   common.DIAGNOSTICS_QOS))
         self.create_subscription(JointState, '/servo/joint_states', self._on_joint, qos)
         self.create_subscription(Float64MultiArray, '/servo/ident/theta', self._on_theta,
                                  common.MONITOR_QOS)
@@ -835,6 +842,12 @@ class Miac(Node):
         status = common.diagnostic_status('miac: controller', 'servo', level[0], message,
                                           fields)
         self._pub_diag.publish(DiagnosticArray(header=Header(stamp=stamp), status=[status]))
+
+    def close(self) -> None:
+        """Close the bag of ``record`` (called by common.run and the test harness)."""
+        recorder, self._recorder = self._recorder, None
+        if recorder is not None:
+            recorder.close()
 
 
 def _number(text: Optional[str]) -> float:

@@ -67,6 +67,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import FluidPressure, JointState
 
+from servo_ident import recording
 from servo_ident.nodes import common
 from servo_ident.plant import describe, initial_state, Measurement, PlantParams, TestStand
 # (flake8-import-order sorts servo_ident alphabetically among the third-party packages)
@@ -124,6 +125,7 @@ NODE_SPECS = (
     Spec('publish_pressures', True, 'Publish the chamber pressures (FluidPressure).'),
     Spec('diagnostics_period', 0.5, 'Plant seconds between /diagnostics messages (and at '
          'least one per wall second).', 0.001, 3600.0),
+    recording.record_spec('joint_states, applied_command, the pressures and /diagnostics'),
 )
 PLANT_SPECS = _plant_specs()
 SPECS = NODE_SPECS + PLANT_SPECS
@@ -191,14 +193,20 @@ class Plant(Node):
         self._diag_wall = time.monotonic()
 
         qos = common.SAMPLE_QOS
-        self._pub_joint = self.create_publisher(JointState, '/servo/joint_states', qos)
-        self._pub_applied = self.create_publisher(JointState, '/servo/applied_command', qos)
-        self._pub_pa = self.create_publisher(FluidPressure, '/servo/pressure_a',
-                                             common.SENSOR_QOS)
-        self._pub_pb = self.create_publisher(FluidPressure, '/servo/pressure_b',
-                                             common.SENSOR_QOS)
-        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics',
-                                               common.DIAGNOSTICS_QOS)
+        self._recorder = recording.open_for(self, cfg['record'])
+
+        def tap(publisher):
+            return recording.tap(self._recorder, self, publisher)
+
+        self._pub_joint = tap(self.create_publisher(JointState, '/servo/joint_states', qos))
+        self._pub_applied = tap(self.create_publisher(JointState, '/servo/applied_command',
+                                                      qos))
+        self._pub_pa = tap(self.create_publisher(FluidPressure, '/servo/pressure_a',
+                                                 common.SENSOR_QOS))
+        self._pub_pb = tap(self.create_publisher(FluidPressure, '/servo/pressure_b',
+                                                 common.SENSOR_QOS))
+        self._pub_diag = tap(self.create_publisher(DiagnosticArray, '/diagnostics',
+                                                   common.DIAGNOSTICS_QOS))
         self._pub_clock = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
                            if self._lockstep else None)
         self._sub_command = self.create_subscription(Float64, '/servo/command',
@@ -437,6 +445,12 @@ class Plant(Node):
         status = common.diagnostic_status('plant: test stand', 'servo_ident_plant', level,
                                           message, fields)
         self._pub_diag.publish(DiagnosticArray(header=self._joint_msg.header, status=[status]))
+
+    def close(self) -> None:
+        """Close the bag of ``record`` (called by common.run and the test harness)."""
+        recorder, self._recorder = self._recorder, None
+        if recorder is not None:
+            recorder.close()
 
 
 def main(args=None) -> int:
