@@ -12,14 +12,33 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Offline helper: run an estimator over whole records (built on the step API)."""
+"""
+Offline helper: run an estimator over whole records (built on the step API).
+
+Two engines do the work. ``python`` is the reference: the estimator's own per-sample
+``_advance``. ``compiled`` is the numba loop of :mod:`servo_ident.estimation.kernels`, which
+implements the same recursion for RLS, WRLS, AWRLS, the Kalman filter and the normalised
+gradient, agrees with the reference to rounding (not bit for bit: see that module) and runs
+about a hundred times faster. ``auto`` (the default) takes the compiled loop for records of
+at least :data:`AUTO_MIN_SAMPLES` samples when it supports the estimator, where it pays for
+its start-up (importing numba and loading the cached machine code, about half a second);
+the environment variable ``SERVO_IDENT_ENGINE`` overrides the default.
+"""
 
 from dataclasses import dataclass
+import os
 from typing import Callable, Optional
 
 import numpy as np
 
 from servo_ident.estimation.base import Estimator
+
+ENGINES = ('auto', 'python', 'compiled')
+"""Values of ``engine`` (and of the environment variable :data:`ENGINE_ENV`)."""
+ENGINE_ENV = 'SERVO_IDENT_ENGINE'
+"""Environment variable giving the engine when the caller passes none."""
+AUTO_MIN_SAMPLES = 50_000
+"""Shortest record for which ``auto`` takes the compiled loop."""
 
 
 @dataclass(frozen=True)
@@ -49,8 +68,33 @@ class BatchResult:
         return int(self.k.size)
 
 
+def select_engine(est: Estimator, n_samples: int, engine: Optional[str] = None) -> str:
+    """
+    Return the engine, ``'python'`` or ``'compiled'``, that runs ``n_samples`` samples.
+
+    ``engine`` None means the environment variable ``SERVO_IDENT_ENGINE``, else ``auto``.
+    ``compiled`` raises ValueError (with the reason) when the compiled loop cannot run
+    ``est``; ``auto`` then falls back to ``python``, as it does for short records.
+    """
+    source = 'engine'
+    if engine is None:
+        engine = os.environ.get(ENGINE_ENV) or 'auto'
+        source = ENGINE_ENV
+    if engine not in ENGINES:
+        raise ValueError(f'{source} must be one of {", ".join(ENGINES)}, got {engine!r}')
+    if engine == 'python' or (engine == 'auto' and n_samples < AUTO_MIN_SAMPLES):
+        return 'python'
+    from servo_ident.estimation import kernels
+    reason = kernels.unsupported_reason(est)
+    if reason is None:
+        return 'compiled'
+    if engine == 'compiled':
+        raise ValueError(f'compiled engine unavailable: {reason}')
+    return 'python'
+
+
 def run_batch(est: Estimator, u, y, progress: Optional[Callable[[int], None]] = None,
-              progress_every: int = 4096) -> BatchResult:
+              progress_every: int = 4096, engine: Optional[str] = None) -> BatchResult:
     """
     Feed the records ``u``, ``y`` to ``est`` sample by sample; return the updates.
 
@@ -69,6 +113,9 @@ def run_batch(est: Estimator, u, y, progress: Optional[Callable[[int], None]] = 
         ``progress_every`` samples and once at the end.
     progress_every : int
         Samples between progress calls.
+    engine : {'auto', 'python', 'compiled'}, optional
+        Implementation of the loop (see the module docstring and :func:`select_engine`);
+        default: ``SERVO_IDENT_ENGINE`` or ``auto``.
 
     Returns
     -------
@@ -82,6 +129,9 @@ def run_batch(est: Estimator, u, y, progress: Optional[Callable[[int], None]] = 
     if progress_every < 1:
         raise ValueError(f'progress_every must be >= 1, got {progress_every}')
     n_samples = u.size
+    if select_engine(est, n_samples, engine) == 'compiled':
+        from servo_ident.estimation.kernels import run_compiled
+        return run_compiled(est, u, y, progress, progress_every)
     theta_out = np.empty((n_samples, est.n_params))
     ks = []
     lams = []
