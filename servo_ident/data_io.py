@@ -26,6 +26,10 @@ Two sources are read:
 Sample index convention: sample ``i`` of a record is its ``i``-th sample in the source (the
 ``i``-th data row of the CSV file counted from 0, or the ``i``-th (u, y) pair of the bag), so the
 index is the position in the arrays. Every bad input raises ``ValueError`` with a one-line reason.
+
+Large CSV files first go through the compiled fast path of :mod:`servo_ident.fast_csv`, which
+returns the same numbers for a plainly numeric file and gives up on anything else; the careful
+parser then decides, so results and messages do not depend on the path.
 """
 
 import csv
@@ -33,7 +37,7 @@ from dataclasses import dataclass, field
 import math
 from pathlib import Path
 import re
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 
@@ -47,6 +51,10 @@ DEFAULT_FIELDS = {
 
 GAP_FACTOR = 1.5
 """A stamp step larger than this multiple of the median step starts a new segment."""
+
+FAST_CSV_MIN_BYTES = 1 << 20
+"""CSV files at least this large try the compiled fast path first (smaller ones do not pay
+for loading it)."""
 
 _FIELD_PART = re.compile(r'^([A-Za-z_][A-Za-z0-9_]*)(?:\[(-?\d+)\])?$')
 
@@ -121,22 +129,22 @@ class SampleRecord:
             segments=segments, n_unmatched=self.n_unmatched, notes=self.notes)
 
 
-def load_samples(path: str | Path, u: str, y: str) -> SampleRecord:
+def load_samples(path: str | Path, u: str, y: str, fast: Optional[bool] = None) -> SampleRecord:
     """
     Load a CSV file or a rosbag2 recording, chosen by what ``path`` is.
 
     A directory, or a file ending in ``.mcap`` or ``.db3``, is read as a rosbag2 recording
-    (:func:`load_bag`); any other file as CSV (:func:`load_csv`).
+    (:func:`load_bag`); any other file as CSV (:func:`load_csv`, which takes ``fast``).
     """
     p = Path(path)
     if not p.exists():
         raise ValueError(f'no such file or directory: {str(p)!r}')
     if p.is_dir() or p.suffix.lower() in BAG_SUFFIXES:
         return load_bag(p, u, y)
-    return load_csv(p, u, y)
+    return load_csv(p, u, y, fast)
 
 
-def load_csv(path: str | Path, u: str, y: str) -> SampleRecord:
+def load_csv(path: str | Path, u: str, y: str, fast: Optional[bool] = None) -> SampleRecord:
     """
     Read the columns ``u`` and ``y`` of a CSV file with a header row.
 
@@ -144,12 +152,21 @@ def load_csv(path: str | Path, u: str, y: str) -> SampleRecord:
     columns; an empty cell, a non-numeric cell, NaN or inf is reported with its line number
     (NaN rows are refused rather than silently skipped, so sample indices stay those of the
     file). Other columns are not parsed.
+
+    ``fast`` chooses whether the compiled fast path (:mod:`servo_ident.fast_csv`) is tried
+    first: None (default) for files of at least :data:`FAST_CSV_MIN_BYTES`, True always,
+    False never. It returns the same values; whenever it is not sure it leaves the file to
+    the careful parser here, which also produces every error message.
     """
     p = Path(path)
     if not p.exists():
         raise ValueError(f'no such file: {str(p)!r}')
     if not p.is_file():
         raise ValueError(f'{str(p)!r} is not a file')
+    if fast or (fast is None and p.stat().st_size >= FAST_CSV_MIN_BYTES):
+        record = _load_csv_fast(p, u, y)
+        if record is not None:
+            return record
     try:
         with p.open(newline='', encoding='utf-8-sig') as stream:
             rows = list(csv.reader(stream))
@@ -184,6 +201,37 @@ def load_csv(path: str | Path, u: str, y: str) -> SampleRecord:
                              f'{len(header)}')
         for j, (name, col) in enumerate(zip((u, y), columns)):
             values[j, i] = _number(row[col], f'{str(p)!r} line {line}, column {name!r}')
+    return SampleRecord(u=values[0], y=values[1], source=str(p), u_name=u, y_name=y)
+
+
+def _load_csv_fast(p: Path, u: str, y: str) -> Optional[SampleRecord]:
+    """Return the record read by the compiled fast path, or None to use the careful parser."""
+    try:
+        raw = p.read_bytes()
+    except OSError:
+        return None
+    start = 3 if raw.startswith(b'\xef\xbb\xbf') else 0
+    end = raw.find(b'\n', start)
+    if end < 0:
+        return None
+    head = raw[start:end]
+    if head.endswith(b'\r'):
+        head = head[:-1]
+    if any(c in head for c in (b'"', b'\r', b'\0')):
+        return None
+    try:
+        cells = head.decode('utf-8').split(',')
+    except UnicodeDecodeError:
+        return None
+    header = [cell.strip() for cell in cells]
+    limit = csv.field_size_limit()
+    if any(header.count(name) != 1 for name in (u, y)) or max(map(len, cells)) >= limit:
+        return None
+    from servo_ident import fast_csv
+    values = fast_csv.read_two_columns(raw, end + 1, len(header), header.index(u),
+                                       header.index(y), limit)
+    if values is None:
+        return None
     return SampleRecord(u=values[0], y=values[1], source=str(p), u_name=u, y_name=y)
 
 
