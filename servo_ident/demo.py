@@ -16,7 +16,7 @@
 The closed-loop demo: plant + identifier + MIAC, then the same scenario with a fixed PID.
 
     servo-ident demo --out-dir demo_out [--duration 20] [--scenario pressure_drop]
-                     [--processes]
+                     [--processes] [--bag BAG]
 
 Both runs use ``config/demo.yaml`` (one section per node) with the plant in lockstep:
 
@@ -37,6 +37,15 @@ processes (``python -m servo_ident.nodes.<node>``) on a fresh ``ROS_DOMAIN_ID`` 
 both runs ``theta.png`` (theta-hat), ``lambda.png`` (the forgetting factor), ``errors.png``
 (``|e|`` and its autocorrelation), ``summary.json`` (:func:`summarise`) and ``traces.npz``
 (the recorded arrays).
+
+``--bag BAG`` records the runs as rosbag2 (sqlite3, :mod:`servo_ident.recording`) through
+the nodes' ``record`` parameter, every message each node publishes from the first sample
+(``/clock`` excepted): in-process, ``BAG`` is one bag of the MIAC run with every topic and
+``BAG/fixed_pid`` one of the fixed-PID run; with ``--processes`` each process writes its
+own bag, ``BAG/plant``, ``BAG/identifier``, ``BAG/miac`` and ``BAG/fixed_pid/<node>``.
+``servo-ident identify BAG --u /servo/applied_command:position[0] --y
+/servo/joint_states:position[0] --method awrls --order 3`` (``BAG/plant`` with
+``--processes``) then reproduces the identifier's on-line theta exactly.
 
 Why the change matters for a position servo: the valve flow gain grows with
 ``sqrt(p_S - p_L)``, so the velocity gain of the cylinder (the integrator of the position
@@ -313,7 +322,8 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
                    change: Mapping[str, float], miac_overrides: Mapping[str, Any], *,
                    progress: bool = False, context=None, executor=None,
                    hook: Optional[Callable[[int, Dict[str, Any]], None]] = None,
-                   domain_id: Optional[int] = None, verbose: bool = True) -> Trace:
+                   domain_id: Optional[int] = None, verbose: bool = True,
+                   bag: Optional[os.PathLike] = None) -> Trace:
     """
     Run one scenario with the three nodes in this process, lockstep; return its Trace.
 
@@ -321,7 +331,8 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
     default a fresh isolated context with the EventsExecutor. ``hook(k, nodes)`` is called
     after every executor step with the plant's sample index and the nodes by name
     (``plant``, ``identifier``, ``miac``, ``recorder``): tests stop the identifier with it.
-    ``verbose=False`` keeps the nodes' INFO messages off stderr. The nodes are destroyed
+    ``verbose=False`` keeps the nodes' INFO messages off stderr. ``bag``: one rosbag2 of
+    every node's output (the nodes' shared ``record`` path). The nodes are destroyed
     before returning.
     """
     import rclpy
@@ -340,16 +351,18 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
         rclpy.init(context=context, domain_id=domain_id or unique_domain_id())
         executor = _executor(context)
     cli = ['--ros-args', '--params-file', str(params_file)]
+    record = {'record': str(bag)} if bag is not None else {}
     nodes: Dict[str, Any] = {}
     if not verbose:
         for name in NODE_NAMES:
             rclpy.logging.get_logger(name).set_level(LoggingSeverity.WARN)
     try:
-        nodes['plant'] = Plant(context=context, cli_args=cli,
-                               parameter_overrides=_parameters({'mode': 'lockstep'}))
-        nodes['identifier'] = Identifier(context=context, cli_args=cli)
+        nodes['plant'] = Plant(context=context, cli_args=cli, parameter_overrides=_parameters(
+            {'mode': 'lockstep', **record}))
+        nodes['identifier'] = Identifier(context=context, cli_args=cli,
+                                         parameter_overrides=_parameters(record))
         nodes['miac'] = Miac(context=context, cli_args=cli,
-                             parameter_overrides=_parameters(miac_overrides))
+                             parameter_overrides=_parameters({**miac_overrides, **record}))
         nodes['recorder_node'] = Node('demo_recorder', context=context)
         recorder = Recorder(nodes['recorder_node'])
         nodes['recorder'] = recorder
@@ -437,14 +450,15 @@ def _log_name(label: str, node: str) -> str:
 def run_processes(label: str, params_file: os.PathLike, duration: float, change_time: float,
                   change: Mapping[str, float], miac_overrides: Mapping[str, Any], *,
                   progress: bool = False, log_dir: Optional[Path] = None,
-                  domain_id: Optional[int] = None) -> Trace:
+                  domain_id: Optional[int] = None, bag: Optional[os.PathLike] = None) -> Trace:
     """
     Run one scenario as three processes over DDS; record and change the plant from here.
 
     The processes run on ``domain_id`` (default a fresh one) with ``LOCALHOST`` discovery;
     their output goes to ``log_dir/<label>_<node>.log`` (``miac_plant.log``, ...). The plant
     change is a set-parameters call to ``/plant`` when the recorded sample time reaches
-    ``change_time``.
+    ``change_time``. ``bag``: a directory in which each process records its output into
+    ``<bag>/<node>`` (its ``record`` parameter).
     """
     import rclpy
     from rclpy.context import Context
@@ -471,6 +485,10 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
             'miac': base + [a for k, v in miac_overrides.items()
                             for a in ('-p', f'{k}:={_format_value(v)}')],
         }
+        if bag is not None:
+            Path(bag).mkdir(parents=True, exist_ok=True)
+            for name in commands:
+                commands[name] += ['-p', f'record:={Path(bag) / name}']
 
         def start(name):
             out = subprocess.DEVNULL
@@ -826,6 +844,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='run plant, identifier and MIAC as three processes over DDS')
     parser.add_argument('--out-dir', default='demo_out', metavar='DIR',
                         help='directory for the figures and summary.json (default demo_out)')
+    parser.add_argument('--bag', metavar='BAG',
+                        help='record the runs as rosbag2: BAG (MIAC run, every topic) and '
+                             'BAG/fixed_pid; with --processes BAG/<node> and '
+                             'BAG/fixed_pid/<node>')
     parser.add_argument('--quiet', action='store_true', help='no progress bar, no text')
     parser.add_argument('--verbose', action='store_true',
                         help="the nodes' log messages on stderr (in-process; with --processes "
@@ -836,7 +858,8 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
              change_time: Optional[float] = None, scenario: str = 'pressure_drop',
              processes: bool = False, progress: bool = True, figures: bool = True,
              baseline_model: str = 'mean', verbose: bool = False,
-             runner_options: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
+             runner_options: Optional[Mapping[str, Any]] = None,
+             bag: Optional[os.PathLike] = None) -> Dict[str, Any]:
     """
     Run both scenarios and write the figures and ``summary.json``; return the summary.
 
@@ -844,7 +867,8 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
     'mean'`` (default) the mean of the identifier's estimates over the second half of the
     nominal phase (the window of ``tracking_rms_before``), ``'last'`` its last estimate before
     the change (one draw of a fluctuating estimate). ``runner_options`` go to the in-process
-    runner (``context``, ``executor``, ``hook``).
+    runner (``context``, ``executor``, ``hook``). ``bag``: record the runs there (module
+    docstring: layout).
     """
     if baseline_model not in BASELINE_MODELS:
         raise DemoError(f'baseline model must be one of {", ".join(BASELINE_MODELS)}')
@@ -864,14 +888,19 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
     params_file = Path(params_file)
     if not params_file.exists():
         raise DemoError(f'parameter file {params_file} not found')
+    bag = None if bag is None else Path(bag).expanduser()
+    if bag is not None and bag.exists():
+        raise DemoError(f'bag {bag} exists already: give a new path')
+    bags = {0: bag, 1: None if bag is None else bag / 'fixed_pid'}
 
     def run(label, overrides, domain_offset):
         if processes:
             return run_processes(label, params_file, duration, change_time, change, overrides,
                                  progress=progress, log_dir=out / 'logs',
-                                 domain_id=unique_domain_id() + domain_offset)
+                                 domain_id=unique_domain_id() + domain_offset,
+                                 bag=bags[domain_offset])
         return run_in_process(label, params_file, duration, change_time, change, overrides,
-                              progress=progress, verbose=verbose,
+                              progress=progress, verbose=verbose, bag=bags[domain_offset],
                               **dict(runner_options or {}))
 
     miac = run('MIAC', {'tuning': 'adaptive'}, 0)
@@ -967,7 +996,7 @@ def run_cli(args: argparse.Namespace) -> int:
         summary = run_demo(args.params, args.out_dir, duration=duration,
                            change_time=change_time, scenario=scenario,
                            processes=args.processes, baseline_model=baseline,
-                           verbose=args.verbose,
+                           verbose=args.verbose, bag=args.bag,
                            progress=not args.quiet and sys.stderr.isatty())
     except DemoError as exc:
         print(f'servo-ident: error: {exc}', file=sys.stderr)
@@ -976,7 +1005,7 @@ def run_cli(args: argparse.Namespace) -> int:
         for line in report_lines(summary):
             print(line)
         print(f'wrote {", ".join(summary.get("figures", []))} and summary.json to '
-              f'{args.out_dir}')
+              f'{args.out_dir}' + (f'; the runs as rosbag2 to {args.bag}' if args.bag else ''))
     return 0
 
 

@@ -196,3 +196,32 @@ def test_record_to_an_existing_path_is_refused(ros, tmp_path):
     (tmp_path / 'b').mkdir()
     with pytest.raises(ValueError, match='exists already'):
         ros.add(Identifier, parameter_overrides=[Parameter('record', value=str(tmp_path / 'b'))])
+
+
+def test_demo_bag_holds_both_runs_and_identify_reproduces_them(tmp_path):
+    """``demo --bag``: the MIAC run in BAG, the fixed PID in BAG/fixed_pid, both exact."""
+    bag = tmp_path / 'bag'
+    demo.run_demo(PARAMS, tmp_path / 'out', duration=1.0, progress=False, figures=False,
+                  bag=bag)
+    for run in (bag, bag / 'fixed_pid'):
+        recorded = read_bag(run)
+        assert {'/servo/joint_states', '/servo/applied_command', '/servo/command',
+                '/servo/reference', '/servo/miac/gains', '/servo/miac/state',
+                '/servo/ident/theta', '/servo/ident/lambda', '/servo/ident/error',
+                '/diagnostics'} <= set(recorded)
+        online = np.array([m.data for _, m in recorded['/servo/ident/theta']])
+        assert len(online) > 900
+        (tmp_path / run.name).mkdir(exist_ok=True)
+        offline = identify_bag(run, tmp_path / run.name)
+        assert 0 <= len(offline) - len(online) <= 3
+        assert np.array_equal(offline[:len(online)], online)
+    with pytest.raises(demo.DemoError, match='exists already'):
+        demo.run_demo(PARAMS, tmp_path / 'out', duration=1.0, progress=False, figures=False,
+                      bag=bag)
+
+
+def test_demo_command_line_takes_bag():
+    """``servo-ident demo --bag BAG`` reaches run_demo as ``bag``."""
+    from servo_ident.cli import build_parser
+    args = build_parser().parse_args(['demo', '--bag', 'runs/b', '--duration', '1'])
+    assert args.bag == 'runs/b'
