@@ -36,8 +36,9 @@ _domains = itertools.count((os.getpid() * 7) % 100 + 1)
 class RosHarness:
     """A context, an executor and the nodes under test; use as a context manager."""
 
-    def __init__(self, domain_id: Optional[int] = None) -> None:
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'OFF'
+    def __init__(self, domain_id: Optional[int] = None, discovery: str = 'OFF') -> None:
+        # discovery LOCALHOST: to watch node processes (test_faults.py)
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
         self.context = Context()
         rclpy.init(context=self.context,
                    domain_id=domain_id if domain_id is not None else next(_domains) % 200 + 1)

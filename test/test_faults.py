@@ -24,24 +24,39 @@ per test) with ``LOCALHOST`` discovery, watched by a probe on that domain.
 from collections import deque
 from collections.abc import Mapping
 import math
+import os
+from pathlib import Path
 import pickle
+import signal
 import struct
+import subprocess
+import sys
+import time
+from typing import Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 from numpy.testing import assert_array_equal
 import pytest
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosutil import RosHarness
 from sensor_msgs.msg import JointState
 
+from servo_ident.estimation import ArxStructure, make_estimator
 from servo_ident.nodes import common
 from servo_ident.plant import dac_output
+from servo_ident.state_file import load_state
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
-from test_node_identifier import arx_record, joint, messages, oracle, T, T0
+from test_node_identifier import arx_record, joint, messages, oracle, SIGMA, T, T0
 from test_node_identifier import Rig as IdentifierRig
 from test_node_miac import cylinder_theta, Probe as MiacProbe
 from test_node_plant import Rig as PlantRig
 
 BIG = 1e300
+ROOT = Path(__file__).resolve().parents[1]
+MIAC_CONFIG = str(ROOT / 'config' / 'miac.yaml')
+IDENTIFIER_CONFIG = str(ROOT / 'config' / 'identifier.yaml')
+DEEP = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def plain(obj, depth=0):
@@ -231,3 +246,220 @@ def test_miac_survives_huge_positions_and_thetas(ros):
         assert math.isfinite(u) and -1.0 <= u <= 1.0
     assert node.design.gains == gains, 'a wild theta changed the gains'
     assert np.all(np.isfinite(node.design.gains))
+
+
+# ------------------------------------------------------------------------- processes
+class Processes:
+    """Node processes on one ROS domain (LOCALHOST discovery) and a probe on it."""
+
+    def __init__(self, domain: int, log_dir: Path) -> None:
+        self.domain, self.log_dir = domain, log_dir
+        self.procs = {}
+        self.ros = RosHarness(domain_id=domain, discovery='LOCALHOST')
+        self.probe = self.ros.probe(f'fault_probe_{domain}')
+        self.diag, self.applied = [], []
+        self.probe.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, DEEP)
+        self.probe.create_subscription(JointState, '/servo/applied_command',
+                                       self._on_applied, DEEP)
+
+    def _on_applied(self, msg):
+        self.applied.append((common.stamp_to_ns(msg.header.stamp), msg.position[0]))
+
+    def start(self, name: str, *params: str, params_file: Optional[str] = None) -> None:
+        """Start ``python -m servo_ident.nodes.<name>`` with ``-p`` overrides."""
+        args = [sys.executable, '-m', f'servo_ident.nodes.{name}', '--ros-args']
+        if params_file:
+            args += ['--params-file', params_file]
+        for p in params:
+            args += ['-p', p]
+        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
+                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+        log = open(self.log(name), 'a')
+        self.procs[name] = subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT)
+        log.close()
+
+    def log(self, name: str) -> Path:
+        return self.log_dir / f'{name}_{self.domain}.log'
+
+    def status(self, name='plant: test stand'):
+        for arr in reversed(self.diag):
+            for st in arr.status:
+                if st.name == name:
+                    return st, {kv.key: kv.value for kv in st.values}
+        return None, {}
+
+    def spin_until(self, predicate, timeout=30.0) -> bool:
+        """Spin the probe until ``predicate()``; fail early when a node process died."""
+        def done():
+            for name, proc in self.procs.items():
+                assert proc.poll() is None or proc.returncode < 0, (
+                    f'{name} exited with {proc.returncode}: {self.log(name).read_text()}')
+            return predicate()
+        return self.ros.spin_until(done, timeout)
+
+    def close(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        self.ros.close()
+
+
+@pytest.fixture
+def processes(tmp_path):
+    """Yield a factory of :class:`Processes` on given domains, all closed afterwards."""
+    made = []
+
+    def make(domain):
+        made.append(Processes(domain, tmp_path))
+        return made[-1]
+    try:
+        yield make
+    finally:
+        for p in made:
+            p.close()
+
+
+def plant_field(run, key, default='0'):
+    return run.status()[1].get(key, default)
+
+
+@pytest.mark.parametrize('mode,domain', [('realtime', 41), ('lockstep', 42)])
+def test_killing_the_miac_process_centres_the_valve_within_the_command_timeout(
+        processes, mode, domain):
+    command_timeout, lockstep_timeout = 0.1, 0.03
+    run = processes(domain)
+    run.start('miac', 'dither:=none', params_file=MIAC_CONFIG)
+    run.start('plant', f'mode:={mode}', f'command_timeout:={command_timeout}',
+              f'lockstep_timeout:={lockstep_timeout}', 'diagnostics_period:=0.05',
+              'publish_pressures:=false')
+    assert run.spin_until(lambda: int(plant_field(run, 'commands')) > 300), 'no closed loop'
+    assert plant_field(run, 'watchdog_active') == 'False'
+    # (a plant that starts before the MIAC is matched may trip once before the first command)
+    trips = int(plant_field(run, 'watchdog_trips'))
+    assert all(u != 0.0 for _, u in run.applied[-100:]), 'the MIAC drives the valve'
+    n_seen = len(run.applied)
+    killed_at = run.applied[-1][0]
+    run.procs['miac'].send_signal(signal.SIGKILL)
+    assert run.spin_until(lambda: plant_field(run, 'watchdog_active') == 'True', 10.0)
+    run.ros.spin_for(0.3)
+    status, fields = run.status()
+    assert status.level == DiagnosticStatus.WARN and 'watchdog' in status.message
+    assert int(fields['watchdog_trips']) == trips + 1
+    # the first centred sample, and the valve stays centred from there on
+    after = run.applied[n_seen:]
+    first = next(i for i, (_, u) in enumerate(after) if u == 0.0)
+    assert all(u == 0.0 for _, u in after[first:])
+    centred_at = after[first][0]
+    lines = [line for line in run.log('plant').read_text().splitlines()
+             if 'valve centred' in line]
+    assert len(lines) == trips + 1, run.log('plant').read_text()
+    silent = float(lines[-1].split('no command for ')[1].split(' s')[0])
+    if mode == 'realtime':
+        # plant time from the last sample seen with the MIAC alive (the probe lags the plant
+        # by a few samples at most) to the centred one
+        assert silent == pytest.approx(command_timeout, abs=1.5e-3)
+        assert (centred_at - killed_at) * 1e-9 <= command_timeout + 0.05
+    else:
+        # lockstep: the silence is the samples' time plus the wall time waited out in
+        # lockstep timeouts, so it trips after ceil(command_timeout / lockstep_timeout)
+        # timeouts at most, no later than command_timeout + lockstep_timeout
+        timeouts = int(fields['lockstep_timeouts'])
+        assert 1 <= timeouts <= math.ceil(command_timeout / lockstep_timeout)
+        assert command_timeout <= silent <= command_timeout + lockstep_timeout
+        assert (centred_at - killed_at) * 1e-9 <= 0.05  # a few samples: no free run
+
+
+def test_identifier_killed_and_restarted_with_state_file_resumes_the_estimate(
+        processes, tmp_path):
+    path = tmp_path / 'ident.json'
+    run = processes(43)
+    thetas, errors = [], []
+    run.probe.create_subscription(Float64MultiArray, '/servo/ident/theta',
+                                  lambda m: thetas.append(np.array(m.data)), DEEP)
+    run.probe.create_subscription(Float64, '/servo/ident/error',
+                                  lambda m: errors.append(m.data), DEEP)
+    qos = common.SAMPLE_QOS
+    pub_u = run.probe.create_publisher(JointState, '/servo/applied_command', qos)
+    pub_y = run.probe.create_publisher(JointState, '/servo/joint_states', qos)
+    u, y = arx_record(1000, seed=21)
+
+    def start_identifier():
+        # a killed process's endpoints stay matched until their DDS lease ends (~20 s here):
+        # the restarted node is up once its own diagnostics arrive
+        def heard():
+            return sum(st.name == 'identifier: estimator' for arr in run.diag[n_diag:]
+                       for st in arr.status) > 0
+        n_diag = len(run.diag)
+        run.start('identifier', f'state_file:={path}', 'state_save_period:=0.2',
+                  params_file=IDENTIFIER_CONFIG)
+        assert run.spin_until(lambda: pub_y.get_subscription_count() >= 1 and heard())
+        run.ros.spin_for(0.5)   # our publishers matched on the node's side too
+
+    def feed(first, last, before):
+        for i in range(first, last, 20):
+            for k in range(i, min(i + 20, last)):
+                pub_u.publish(joint(T0 + k * T, 'valve', u[k]))
+                pub_y.publish(joint(T0 + k * T, 'piston', y[k]))
+            want = before + min(i + 20, last) - first - 3
+            assert run.spin_until(lambda: len(thetas) >= want, 10.0), (len(thetas), want)
+
+    start_identifier()
+    feed(0, 500, 0)
+    saved = thetas[-1]
+
+    def saved_all():
+        try:
+            state = load_state(str(path), 'identifier')
+        except ValueError:      # (never half-written: save_state is atomic)
+            return False
+        return state is not None and state['estimator']['counters']['n_updates'] == 497
+    assert run.spin_until(saved_all, 5.0), 'the periodic save did not catch up'
+    run.procs['identifier'].send_signal(signal.SIGKILL)
+    run.procs['identifier'].wait()
+    n_before, e_before = len(thetas), len(errors)
+    start_identifier()
+    feed(500, 1000, n_before)
+    after = thetas[n_before:]
+    # resumed: the first estimate after the restart is the saved one moved by 1 update, not a
+    # fresh start from theta0; the whole run equals the offline estimator restarted once
+    assert np.linalg.norm(after[0] - saved) < 1e-3 * np.linalg.norm(saved)
+    resumed = np.max(np.abs(errors[e_before:e_before + 50]))
+    fresh = make_estimator('awrls', ArxStructure(3, 3, 0))
+    from_scratch = max(abs(upd.error) for upd in
+                       (fresh.update(a, b) for a, b in zip(u[500:550], y[500:550]))
+                       if upd is not None)
+    assert resumed < 6 * SIGMA < from_scratch / 10, (resumed, from_scratch)
+    assert_array_equal(after[-1], oracle('awrls', u, y, restarts=[500]).theta)
+
+
+def test_two_runs_on_two_domains_do_not_see_each_other(processes):
+    runs = [processes(44), processes(45)]
+    for run in runs:
+        run.start('miac', 'dither:=none', params_file=MIAC_CONFIG)
+        run.start('plant', 'mode:=lockstep', 'publish_pressures:=false',
+                  'lockstep_timeout:=5.0', 'diagnostics_period:=0.1')
+
+    def both_running():
+        for run in runs:
+            run.ros.spin_for(0.01)
+        return all(int(plant_field(run, 'sample')) > 2000 for run in runs)
+    end = time.monotonic() + 60.0
+    while not both_running():
+        assert time.monotonic() < end, [plant_field(run, 'sample') for run in runs]
+    for run in runs:
+        probe = run.probe
+        names = set(probe.get_node_names())
+        assert names == {'plant', 'miac', probe.get_name()}, names
+        assert probe.count_publishers('/servo/command') == 1
+        assert probe.count_subscribers('/servo/command') == 1
+        assert probe.count_publishers('/servo/joint_states') == 1
+        _, fields = run.status()
+        # one command per sample, none stale: no second controller answers this plant
+        assert fields['stale_commands'] == '0' and fields['lockstep_timeouts'] == '0'
+        assert int(fields['commands']) in (int(fields['sample']), int(fields['sample']) + 1)
