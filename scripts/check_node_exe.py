@@ -13,11 +13,12 @@
 # limitations under the License.
 
 """
-Start an installed node executable with its params file and check it joins the ROS graph.
+Start an installed node executable with its params file and check it comes up and stops.
 
 Usage: ``check_node_exe.py EXE PARAMS_YAML``. The node runs in its own process on a private
-domain (LOCALHOST discovery); a probe node waits for it to appear on the graph, then the node
-gets SIGINT and must exit cleanly (status 0) — what ``ros2 run`` and Ctrl-C do.
+domain (LOCALHOST discovery); a probe waits for its first /diagnostics message (every node
+publishes one at least once a wall second once it is constructed and spinning), then the
+node gets SIGINT and must exit cleanly (status 0) — what ``ros2 run`` and Ctrl-C do.
 """
 
 import os
@@ -26,8 +27,10 @@ import subprocess
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
 from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
 
 
 def main(exe: str, params: str) -> int:
@@ -41,18 +44,18 @@ def main(exe: str, params: str) -> int:
     ctx = Context()
     rclpy.init(context=ctx, domain_id=int(env['ROS_DOMAIN_ID']))
     probe = rclpy.create_node('layout_probe', context=ctx)
+    heard = []
+    probe.create_subscription(DiagnosticArray, '/diagnostics', heard.append, 10)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(probe)
     try:
-        seen = False
-        end = time.monotonic() + 30.0
-        while time.monotonic() < end and proc.poll() is None:
-            if name in probe.get_node_names():
-                seen = True
-                break
-            time.sleep(0.1)
-        if not seen:
+        end = time.monotonic() + 60.0  # the first start may compile the plant's kernel
+        while time.monotonic() < end and proc.poll() is None and not heard:
+            executor.spin_once(timeout_sec=0.1)
+        if not heard:
             proc.kill()
             out = proc.communicate()[0]
-            print(f'ros2 layout: {name} never joined the graph:\n{out}', file=sys.stderr)
+            print(f'ros2 layout: {name} never published /diagnostics:\n{out}', file=sys.stderr)
             return 1
         time.sleep(0.5)
         proc.send_signal(signal.SIGINT)
@@ -68,6 +71,7 @@ def main(exe: str, params: str) -> int:
         print(f'ros2 layout: {exe} --ros-args --params-file {os.path.basename(params)} ok')
         return 0
     finally:
+        executor.shutdown()
         probe.destroy_node()
         ctx.try_shutdown()
 

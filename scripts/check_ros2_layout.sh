@@ -18,6 +18,15 @@ echo "ros2 layout: package share at ${share#"$root"/}"
 test -f "$share/package.xml"
 "$lib/servo-ident" --help >/dev/null
 echo "ros2 layout: $lib/servo-ident --help ok"
+data="$root/../shared/data/hydraulic_actuator.csv"
+if [ -f "$data" ]; then
+  out=$(mktemp -d)
+  "$lib/servo-ident" identify "$data" --u u --y p --na 3 --nb 2 --delay 0 --method rls \
+    --stop 512 --json "$out/summary.json" >/dev/null
+  test -s "$out/summary.json"
+  rm -rf "$out"
+  echo "ros2 layout: $lib/servo-ident identify <shared hydraulic data> ok"
+fi
 for exe in "$lib"/*; do
   name=$(basename "$exe")
   [ "$name" = servo-ident ] && continue

@@ -220,6 +220,10 @@ def run(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None,
             return 2
         except (KeyboardInterrupt, ExternalShutdownException):
             return 0
+        except Exception:
+            if not rclpy.ok():  # Ctrl-C / SIGTERM during start-up, seen wrapped by numba's JIT
+                return 0
+            raise
         executor = (executor_factory or SingleThreadedExecutor)()
         executor.add_node(node)
         try:
