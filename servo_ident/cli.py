@@ -36,6 +36,7 @@ import argparse
 import csv
 import json
 import math
+import os
 from pathlib import Path
 import sys
 from typing import Optional, Sequence
@@ -46,6 +47,7 @@ from servo_ident import demo, watch_view
 from servo_ident.data_io import load_samples, SampleRecord
 from servo_ident.estimation import (ArxStructure, make_estimator, method_options, METHODS,
                                     run_batch)
+from servo_ident.estimation.batch import ENGINE_ENV, ENGINES, select_engine
 from servo_ident.estimation.validation import (arx_least_squares, autocorrelation,
                                                compare_orders, DEFAULT_MAX_LAG,
                                                DEFAULT_THRESHOLD, validate_model)
@@ -257,6 +259,10 @@ def build_parser() -> argparse.ArgumentParser:
                                                  'lambda, |e|, R(tau))')
     g.add_argument('--json', metavar='FILE', help='write a JSON summary')
     g.add_argument('--quiet', action='store_true', help='no progress bar, no text summary')
+    g.add_argument('--engine', choices=ENGINES,
+                   help='python: the reference implementation throughout; compiled: the '
+                        'numba loop and CSV reader (same results, ~100x faster); auto: '
+                        'compiled for long records (default: $SERVO_IDENT_ENGINE or auto)')
     p.set_defaults(func=cmd_identify)
 
     p = verbs.add_parser(
@@ -377,10 +383,19 @@ def _check_test_args(args) -> None:
                        f'{args.whiteness_threshold}', 2)
 
 
+def _engine(args) -> str:
+    """Return --engine, else $SERVO_IDENT_ENGINE, else auto."""
+    engine = getattr(args, 'engine', None) or os.environ.get(ENGINE_ENV) or 'auto'
+    if engine not in ENGINES:
+        raise CliError(f'{ENGINE_ENV}={engine!r} is not one of {", ".join(ENGINES)}', 2)
+    return engine
+
+
 def _load(args) -> tuple:
     """Load the record and select [start, stop); return (full record, selection)."""
+    fast = {'python': False, 'compiled': True}.get(_engine(args))
     try:
-        full = load_samples(args.data, args.u, args.y)
+        full = load_samples(args.data, args.u, args.y, fast)
         return full, full.select(args.start, args.stop)
     except ValueError as err:
         raise CliError(str(err), 1) from None
@@ -403,29 +418,40 @@ class _Progress:
     """A tqdm progress bar on stderr for long records (off when not a terminal or quiet)."""
 
     def __init__(self, total: int, desc: str, quiet: bool):
-        from tqdm import tqdm
-        off = quiet or total < PROGRESS_MIN_SAMPLES or not sys.stderr.isatty()
-        self.bar = tqdm(total=total, desc=desc, unit='sample', unit_scale=True,
-                        file=sys.stderr, disable=off, leave=False, dynamic_ncols=True)
+        self.shown = not (quiet or total < PROGRESS_MIN_SAMPLES or not sys.stderr.isatty())
+        self.bar = None
+        if self.shown:
+            from tqdm import tqdm
+            self.bar = tqdm(total=total, desc=desc, unit='sample', unit_scale=True,
+                            file=sys.stderr, leave=False, dynamic_ncols=True)
         self.base = 0
 
     def callback(self, n_done: int) -> None:
         """Receive run_batch's progress (samples done in the current segment)."""
-        self.bar.update(self.base + n_done - self.bar.n)
+        if self.bar is not None:
+            self.bar.update(self.base + n_done - self.bar.n)
 
     def close(self) -> None:
         """Remove the bar."""
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
 
 
-def run_record(est, rec: SampleRecord, progress: Optional[_Progress] = None) -> tuple:
+def run_record(est, rec: SampleRecord, progress: Optional[_Progress] = None,
+               engine: Optional[str] = None) -> tuple:
     """
     Run ``est`` over a record, restarting the regressor history at each segment start.
 
     Return ``(k, theta, lam, error)`` with ``k`` the sample index in the source file
     (``rec.offset`` plus the estimator's sample index). On a single-segment record this is
-    exactly ``run_batch(est, rec.u, rec.y)`` with ``k`` shifted by the offset.
+    exactly ``run_batch(est, rec.u, rec.y)`` with ``k`` shifted by the offset. ``engine``
+    (see ``run_batch``) is chosen once for the whole record.
     """
+    try:
+        engine = select_engine(est, len(rec), engine)
+    except ValueError as err:
+        raise CliError(f'--engine: {err}', 2) from None
+    callback = progress.callback if progress is not None and progress.shown else None
     bounds = list(rec.segments) + [len(rec)]
     parts = []
     for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
@@ -433,8 +459,10 @@ def run_record(est, rec: SampleRecord, progress: Optional[_Progress] = None) -> 
             est.restart_history()
         if progress is not None:
             progress.base = a
-        parts.append(run_batch(est, rec.u[a:b], rec.y[a:b],
-                               progress=None if progress is None else progress.callback))
+        parts.append(run_batch(est, rec.u[a:b], rec.y[a:b], progress=callback, engine=engine))
+    if len(parts) == 1:
+        p = parts[0]
+        return p.k + rec.offset, p.theta, p.lam, p.error
     k = np.concatenate([p.k for p in parts]) + rec.offset
     theta = np.concatenate([p.theta for p in parts])
     lam = np.concatenate([p.lam for p in parts])
@@ -559,7 +587,7 @@ def cmd_identify(args) -> int:
     val_range = None if args.validate is None else _parse_range(args.validate, len(full))
     progress = _Progress(len(rec), f'{args.method}', args.quiet)
     try:
-        k, theta, lam, error = run_record(est, rec, progress)
+        k, theta, lam, error = run_record(est, rec, progress, _engine(args))
     finally:
         progress.close()
     labels = structure.labels
@@ -750,7 +778,7 @@ def cmd_paper(args) -> int:
     for method, est in estimators.items():
         progress = _Progress(len(rec), method, args.quiet)
         try:
-            k, theta, lam, error = run_record(est, rec, progress)
+            k, theta, lam, error = run_record(est, rec, progress, _engine(args))
         finally:
             progress.close()
         write_estimates(out / f'estimates_{method}.csv', labels, k, theta, lam, error)

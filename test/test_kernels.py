@@ -27,8 +27,10 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
+from servo_ident.cli import main
 from servo_ident.estimation import (ArxStructure, make_estimator, RLS, run_batch, WindowLS)
 from servo_ident.estimation import batch, kernels
+from test_data_io import write_bag, Y_TOPIC
 
 pytestmark = pytest.mark.skipif(not kernels.HAVE_NUMBA, reason='numba not installed')
 
@@ -246,3 +248,55 @@ def test_blas_order_is_probed_not_assumed():
     order = kernels.dot_order(6)
     assert order in (kernels.ORDER_SEQUENTIAL, kernels.ORDER_OPENBLAS)
     assert kernels.dot_order(6) == order                 # decided once
+
+
+# ---------------------------------------------------------------------------- CLI
+
+def _identify(args, engine, tmp_path, tag):
+    out, js = tmp_path / f'est_{tag}.csv', tmp_path / f'sum_{tag}.json'
+    rc = main(['identify', *args, '--out', str(out), '--json', str(js), '--quiet',
+               '--engine', engine])
+    assert rc == 0
+    summary = json.loads(js.read_text())
+    summary['outputs'] = None
+    return out.read_bytes(), summary
+
+
+@pytest.mark.parametrize('method', ['awrls', 'rls'])
+def test_cli_engines_give_identical_files(tmp_path, method):
+    bit_identical(STRUCTURE.n_params)
+    u, y = record(4000, seed=8, faults=False)
+    data = tmp_path / 'data.csv'
+    with open(data, 'w') as stream:
+        stream.write('t,u,y\n')
+        for i, (ui, yi) in enumerate(zip(u.tolist(), y.tolist())):
+            stream.write(f'{i * 1e-3!r},{ui!r},{yi!r}\n')
+    args = [str(data), '--u', 'u', '--y', 'y', '--order', '3', '--method', method,
+            '--start', '7', '--trace-max', '1e5']
+    ref = _identify(args, 'python', tmp_path, 'py')
+    assert _identify(args, 'compiled', tmp_path, 'c') == ref
+    assert ref[1]['n_updates'] == 4000 - 7 - 3
+
+
+def test_cli_engines_agree_on_a_bag_with_gaps(tmp_path, capsys):
+    bit_identical(STRUCTURE.n_params)
+    u, y = record(900, seed=9, faults=False)
+    bag = write_bag(tmp_path / 'bag', u, y, skip_u=(300, 301), skip_y=(300, 301, 640))
+    args = [str(bag), '--u', '/servo/applied_command', '--y', Y_TOPIC, '--order', '3',
+            '--method', 'awrls']
+    ref = _identify(args, 'python', tmp_path, 'py')
+    assert ref[1]['data']['segments'] == 3
+    assert _identify(args, 'compiled', tmp_path, 'c') == ref
+
+
+def test_cli_refuses_an_engine_it_cannot_honour(tmp_path, capsys, monkeypatch):
+    data = tmp_path / 'd.csv'
+    data.write_text('u,y\n' + ''.join(f'{i % 3},{i % 5}\n' for i in range(60)))
+    rc = main(['identify', str(data), '--u', 'u', '--y', 'y', '--method', 'window',
+               '--window', '10', '--engine', 'compiled', '--quiet'])
+    assert rc == 2
+    assert 'no compiled loop for WindowLS' in capsys.readouterr().err
+    monkeypatch.setenv(batch.ENGINE_ENV, 'turbo')
+    rc = main(['identify', str(data), '--u', 'u', '--y', 'y', '--quiet'])
+    assert rc == 2
+    assert "SERVO_IDENT_ENGINE='turbo' is not one of" in capsys.readouterr().err
