@@ -126,6 +126,11 @@ class BagRecorder:
         if self._error is not None:
             raise ValueError(f'cannot record to {self.path}: {self._error}') from None
 
+    @property
+    def n_pending(self) -> int:
+        """Return how many messages are queued and not yet written."""
+        return len(self._queue)
+
     # -- producer side ------------------------------------------------------------------
 
     def write(self, topic: str, msgtype: str, timestamp_ns: int, data: bytes) -> None:
@@ -147,10 +152,11 @@ class BagRecorder:
         return self._increasing(topic, clock_ns() if clock_ns is not None else 0)
 
     def _increasing(self, topic: str, ns: int) -> int:
-        last = self._last.get(topic)
-        if last is not None and ns <= last:
-            ns = last + 1
-        self._last[topic] = ns
+        with self._wake:        # publishers may run in several threads
+            last = self._last.get(topic)
+            if last is not None and ns <= last:
+                ns = last + 1
+            self._last[topic] = ns
         return ns
 
     def record(self, topic: str, msg: Any, timestamp_ns: int) -> None:

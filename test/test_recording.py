@@ -34,6 +34,7 @@ from sensor_msgs.msg import JointState
 from servo_ident import demo, recording
 from servo_ident.cli import main as cli_main
 from servo_ident.data_io import load_bag
+from servo_ident.nodes import common
 from servo_ident.nodes.identifier import Identifier
 from servo_ident.nodes.miac import Miac
 from servo_ident.nodes.plant import Plant
@@ -225,3 +226,31 @@ def test_demo_command_line_takes_bag():
     from servo_ident.cli import build_parser
     args = build_parser().parse_args(['demo', '--bag', 'runs/b', '--duration', '1'])
     assert args.bag == 'runs/b'
+
+
+def test_subscribe_records_what_another_node_publishes(ros, tmp_path):
+    """A raw subscription records the bytes received, stamped by header or clock."""
+    qos = common.SAMPLE_QOS
+    rec = recording.BagRecorder(tmp_path / 'bag')
+    node = ros.probe('recorder')
+    rec.subscribe(node, '/servo/joint_states', JointState, qos)
+    rec.subscribe(node, '/servo/command', Float64, qos, clock_ns=lambda: 42)
+    talker = ros.probe('talker')
+    pub_js = talker.create_publisher(JointState, '/servo/joint_states', qos)
+    pub_cmd = talker.create_publisher(Float64, '/servo/command', qos)
+    assert ros.wait_for_subscribers(pub_js) and ros.wait_for_subscribers(pub_cmd)
+    for i in range(20):
+        js = JointState(name=['piston'], position=[0.01 * i])
+        js.header.stamp.sec, js.header.stamp.nanosec = 3, i * 1000
+        pub_js.publish(js)
+        pub_cmd.publish(Float64(data=-0.5 * i))
+        ros.spin_for(0.005)
+    assert ros.spin_until(lambda: rec.n_written + rec.n_pending >= 40)
+    rec.close()
+    bag = read_bag(tmp_path / 'bag')
+    assert [ts for ts, _ in bag['/servo/joint_states']] == [3_000_000_000 + i * 1000
+                                                            for i in range(20)]
+    assert [m.position[0] for _, m in bag['/servo/joint_states']] == [0.01 * i
+                                                                      for i in range(20)]
+    assert [ts for ts, _ in bag['/servo/command']] == list(range(42, 62))
+    assert [m.data for _, m in bag['/servo/command']] == [-0.5 * i for i in range(20)]
