@@ -95,7 +95,8 @@ class BagRecorder:
         ``sqlite3`` (default, what ``ros2 bag record`` writes) or ``mcap``.
     max_pending : int
         Largest number of queued messages; beyond it a message is dropped and counted in
-        :attr:`n_dropped` rather than blocking the publisher.
+        :attr:`n_dropped` rather than blocking the publisher (so is every message after
+        a write error, which :meth:`close` raises).
 
     """
 
@@ -127,6 +128,11 @@ class BagRecorder:
             raise ValueError(f'cannot record to {self.path}: {self._error}') from None
 
     @property
+    def error(self) -> Optional[BaseException]:
+        """Return the error that stopped the writer thread, or None."""
+        return self._error
+
+    @property
     def n_pending(self) -> int:
         """Return how many messages are queued and not yet written."""
         return len(self._queue)
@@ -138,7 +144,7 @@ class BagRecorder:
         with self._wake:
             if self._closing:
                 return
-            if len(self._queue) >= self.max_pending:
+            if len(self._queue) >= self.max_pending or self._error is not None:
                 self.n_dropped += 1
                 return
             self._queue.append((topic, msgtype, int(timestamp_ns), data))

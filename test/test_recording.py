@@ -254,3 +254,24 @@ def test_subscribe_records_what_another_node_publishes(ros, tmp_path):
                                                                       for i in range(20)]
     assert [ts for ts, _ in bag['/servo/command']] == list(range(42, 62))
     assert [m.data for _, m in bag['/servo/command']] == [-0.5 * i for i in range(20)]
+
+
+def test_a_write_error_drops_later_messages_and_is_raised_at_close(tmp_path):
+    """A message the typestore cannot write stops the bag; close() says why."""
+    rec = recording.BagRecorder(tmp_path / 'bag')
+    rec.write('/bad', 'no_such_pkg/msg/Nothing', 1, b'\x00\x01\x00\x00')
+    assert _wait(lambda: rec.error is not None)
+    rec.record('/servo/command', Float64(data=1.0), 2)
+    assert rec.n_dropped == 1
+    with pytest.raises(RuntimeError, match='recording to .* failed'):
+        rec.close()
+
+
+def _wait(predicate, timeout: float = 5.0) -> bool:
+    import time
+    end = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.01)
+    return True
