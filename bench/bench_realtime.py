@@ -1,0 +1,308 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Real-time loop benchmark (issue 6 item 1): the plant in ``realtime`` mode closed by the MIAC.
+
+Run: ``.venv/bin/python bench/bench_realtime.py [--seconds 60] [--rates 1000,500,250]
+[--layouts processes,one] [--costs S] [--profile S] [--figure out.png]``.
+
+For each sample rate and layout, the plant runs in this process (config/demo.yaml, ``mode
+realtime``, ``sample_time`` = 1 / rate, the identifier's and the MIAC's too) on the
+EventsExecutor, timed by :class:`TimedPlant`: the perf_counter instant just before each joint
+state is published and the instant each command arrives. Layouts:
+
+- ``processes``: identifier and MIAC as two processes over DDS (a fresh domain, LOCALHOST);
+- ``one``: all three nodes in this process, on the one executor.
+
+Command i answers sample k(i): the latest sample it can answer such that k(i) - i never
+decreases (the n-th command answers the n-th joint state the MIAC saw; a dropped joint
+state shifts the rest by one), which is exact without drops and a lower bound with them.
+
+Reported: command latency (publish -> command received) p50 / p99 / max [us], the fraction of samples whose command arrived after the next sample was
+due (``late``: latency > T_s; the plant's own count of samples without a fresh command is
+``plant_late``), the loop rate achieved (samples / wall s) and samples skipped to catch up
+(``resync``). ``--profile S`` runs the one-process layout at the first rate under cProfile
+for S seconds and prints the top functions by own time; ``--costs S`` times each node
+callback there instead (perf_counter), which distorts far less. ``--figure`` draws the latency
+distributions (CCDF) per layout and rate.
+"""
+
+import argparse
+import cProfile
+import os
+import pstats
+import subprocess
+import sys
+import time
+
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.logging import LoggingSeverity
+
+from servo_ident import demo
+from servo_ident.nodes.identifier import Identifier
+from servo_ident.nodes.miac import Miac
+from servo_ident.nodes.plant import Plant
+
+PARAMS = str(demo.DEFAULT_PARAMS)
+WARM_UP = 2.0    # wall s after the first command before the measured window opens
+
+
+class TimedPlant(Plant):
+    """The plant node, with the instant of every joint-state publish and command arrival."""
+
+    def __init__(self, **kwargs) -> None:
+        self.published = []
+        self.received = []
+        super().__init__(**kwargs)
+
+    def _publish_readings(self, meas, stamp) -> None:
+        self.published.append(time.perf_counter_ns())
+        super()._publish_readings(meas, stamp)
+
+    def _on_command(self, msg) -> None:
+        self.received.append(time.perf_counter_ns())
+        super()._on_command(msg)
+
+
+#: Callbacks timed by ``--costs`` (perf_counter around each call; cProfile's own overhead
+#: is larger than most of them), by node class.
+TIMED = {Identifier: ('_on_u', '_on_y', '_on_pair'),
+         Miac: ('_on_joint', '_retune', '_on_theta', '_on_error', '_on_diagnostics'),
+         TimedPlant: ('_on_tick', '_step')}
+
+
+def time_callbacks() -> dict:
+    """Wrap the :data:`TIMED` methods to record their wall cost [ns]; return the records."""
+    costs = {}
+
+    def timed(method, record):
+        def call(self, *args):
+            start = time.perf_counter_ns()
+            result = method(self, *args)
+            record.append(time.perf_counter_ns() - start)
+            return result
+        return call
+    for cls, names in TIMED.items():
+        for name in names:
+            record = costs.setdefault(f'{cls.__name__.replace("Timed", "")}.{name}', [])
+            setattr(cls, name, timed(getattr(cls, name), record))
+    return costs
+
+
+def overrides(sample_time: float) -> dict:
+    """Return the parameter overrides of every node at ``sample_time``."""
+    return {'sample_time': sample_time, 'use_sim_time': False}
+
+
+def start_processes(domain: int, sample_time: float, log_dir: str) -> list:
+    """Start the identifier and the MIAC as processes on ``domain``."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    procs = []
+    for name in ('identifier', 'miac'):
+        args = [sys.executable, '-m', f'servo_ident.nodes.{name}', '--ros-args',
+                '--params-file', PARAMS]
+        for k, v in overrides(sample_time).items():
+            args += ['-p', f'{k}:={str(v).lower() if isinstance(v, bool) else v}']
+        with open(os.path.join(log_dir, f'realtime_{name}.log'), 'w') as log:
+            procs.append(subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT))
+    return procs
+
+
+def stop(procs) -> None:
+    """SIGINT the processes and wait for them."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(2)
+    for p in procs:
+        try:
+            p.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def latencies(plant: TimedPlant, since_ns: int):
+    """Return the command latencies [us] of the samples published after ``since_ns``."""
+    pub = np.array(plant.published, dtype=np.int64)
+    rec = np.array(plant.received, dtype=np.int64)
+    if rec.size == 0:
+        return np.array([]), 0
+    # command i answers sample k(i) <= the newest sample published before it arrived; a
+    # sample the MIAC never saw (a full queue) makes k(i) - i grow, it never shrinks: the
+    # largest such assignment is the suffix minimum of newest - i (a lower bound on latency)
+    newest = np.searchsorted(pub, rec) - 1
+    k = np.arange(rec.size) + np.minimum.accumulate((newest - np.arange(rec.size))[::-1])[::-1]
+    k = k[k >= 0]
+    lat = (rec[-k.size:] - pub[k]) * 1e-3
+    keep = pub[k] >= since_ns
+    missing = int(np.sum(pub >= since_ns)) - int(np.sum(keep))   # never answered
+    return lat[keep], missing
+
+
+def run(layout: str, rate: float, seconds: float, domain: int, log_dir: str,
+        profile: bool = False) -> dict:
+    """Run one layout at one rate; return its figures."""
+    ts = 1.0 / rate
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST' if layout == 'processes' else 'OFF'
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    executor = demo._executor(context)
+    for name in ('plant', 'identifier', 'miac'):
+        rclpy.logging.get_logger(name).set_level(LoggingSeverity.WARN)
+    cli = ['--ros-args', '--params-file', PARAMS]
+    nodes, procs = [], []
+    try:
+        if layout == 'processes':
+            procs = start_processes(domain, ts, log_dir)
+        else:
+            nodes.append(Identifier(context=context, cli_args=cli,
+                                    parameter_overrides=demo._parameters(overrides(ts))))
+            nodes.append(Miac(context=context, cli_args=cli,
+                              parameter_overrides=demo._parameters(overrides(ts))))
+        plant = TimedPlant(context=context, cli_args=cli, parameter_overrides=demo._parameters(
+            {'mode': 'realtime', 'sample_time': ts, 'publish_pressures': False,
+             'substeps': max(10, int(round(10 * ts / 1e-3)))}))
+        nodes.append(plant)
+        for node in nodes:
+            executor.add_node(node)
+        end = time.monotonic() + 60.0
+        while not plant.received:
+            executor.spin_once(timeout_sec=0.01)
+            if time.monotonic() > end or any(p.poll() is not None for p in procs):
+                raise RuntimeError(f'{layout} at {rate:g} Hz: no command (see {log_dir})')
+        end = time.monotonic() + WARM_UP
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.01)
+        k0, late0, resync0 = plant.stand.k, plant.n_late, plant.n_resync
+        since = time.perf_counter_ns()
+        profiler = cProfile.Profile() if profile else None
+        if profiler:
+            profiler.enable()
+        started = time.monotonic()
+        end = started + seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.01)
+        wall = time.monotonic() - started
+        if profiler:
+            profiler.disable()
+        samples = plant.stand.k - k0
+        lat, missing = latencies(plant, since)
+        p50, p99 = np.percentile(lat, [50, 99]) if lat.size else (np.nan, np.nan)
+        late = int(np.sum(lat > ts * 1e6)) + missing
+        return {'layout': layout, 'rate': rate, 'samples': samples, 'wall': wall,
+                'loop_rate': samples / wall, 'p50': p50, 'p99': p99,
+                'max': float(lat.max()) if lat.size else np.nan,
+                'late': late / max(samples, 1), 'plant_late': (plant.n_late - late0)
+                / max(samples, 1), 'resync': plant.n_resync - resync0, 'lat': lat,
+                'profile': profiler}
+    finally:
+        stop(procs)
+        for node in nodes:
+            executor.remove_node(node)
+        executor.shutdown()
+        for node in nodes:
+            close = getattr(node, 'close', None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        context.try_shutdown()
+
+
+HEADER = (f'{"layout":10s}{"rate Hz":>8s}{"loop Hz":>9s}{"p50 us":>9s}{"p99 us":>9s}'
+          f'{"max us":>10s}{"late %":>9s}{"plant %":>9s}{"resync":>8s}')
+
+
+def line(r: dict) -> str:
+    """Return one table row."""
+    return (f'{r["layout"]:10s}{r["rate"]:8.0f}{r["loop_rate"]:9.1f}{r["p50"]:9.0f}'
+            f'{r["p99"]:9.0f}{r["max"]:10.0f}{100 * r["late"]:9.3f}{100 * r["plant_late"]:9.3f}'
+            f'{r["resync"]:8d}')
+
+
+def figure(results, path: str) -> None:
+    """Draw the latency CCDFs, one line per layout and rate."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for r in results:
+        lat = np.sort(r['lat'])
+        if lat.size:
+            ccdf = 1.0 - np.arange(lat.size) / lat.size
+            line_ = ax.loglog(lat, ccdf, label=f'{r["layout"]} {r["rate"]:g} Hz')[0]
+            ax.axvline(1e6 / r['rate'], color=line_.get_color(), ls=':', lw=0.8)
+    ax.axhline(1e-3, color='k', lw=0.8, ls='--')
+    ax.set_xlabel('command latency: plant publish -> command received [us]')
+    ax.set_ylabel('fraction of samples with a larger latency')
+    ax.set_title('realtime loop (dotted: the sample period; dashed: 0.1 %)')
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main() -> int:
+    """Run the grid and print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
+    parser.add_argument('--seconds', type=float, default=60.0, help='measured wall s per run')
+    parser.add_argument('--rates', default='1000,500,250', help='sample rates [Hz]')
+    parser.add_argument('--layouts', default='processes,one')
+    parser.add_argument('--profile', type=float, default=0.0, metavar='S',
+                        help='profile the one-process layout at the first rate for S s')
+    parser.add_argument('--costs', type=float, default=0.0, metavar='S',
+                        help='time the callbacks of the one-process layout at the first rate '
+                        'for S s (per-call cost table)')
+    parser.add_argument('--figure', metavar='PNG')
+    parser.add_argument('--log-dir', default='/tmp')
+    opts = parser.parse_args()
+    rates = [float(r) for r in opts.rates.split(',')]
+    domain = 50 + os.getpid() % 40
+    results = []
+    print(HEADER, flush=True)
+    for rate in rates:
+        for layout in opts.layouts.split(','):
+            r = run(layout, rate, opts.seconds, domain, opts.log_dir)
+            results.append(r)
+            print(line(r), flush=True)
+    ok = [r['rate'] for r in results if r['late'] <= 1e-3 and r['layout'] == 'processes']
+    print(f'highest rate with <= 0.1 % late commands (processes): '
+          f'{max(ok) if ok else "none"} Hz')
+    if opts.figure:
+        figure(results, opts.figure)
+        print(f'figure: {opts.figure}')
+    if opts.costs:
+        costs = time_callbacks()
+        r = run('one', rates[0], opts.costs, domain, opts.log_dir)
+        print(f'\ncallback costs, one process at {rates[0]:g} Hz ({r["samples"]} samples) [us]')
+        print(f'{"callback":26s}{"calls":>8s}{"mean":>8s}{"p50":>8s}{"p99":>8s}'
+              f'{"per sample":>12s}')
+        steps = max(len(costs['Plant._step']), 1)
+        for name, record in costs.items():
+            v = np.array(record, dtype=float) * 1e-3
+            if v.size:
+                print(f'{name:26s}{v.size:8d}{v.mean():8.0f}{np.median(v):8.0f}'
+                      f'{np.percentile(v, 99):8.0f}{v.sum() / steps:12.0f}')
+    if opts.profile:
+        r = run('one', rates[0], opts.profile, domain, opts.log_dir, profile=True)
+        print(line(r))
+        stats = pstats.Stats(r['profile']).sort_stats('tottime')
+        stats.print_stats(25)
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
