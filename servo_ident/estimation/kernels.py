@@ -181,18 +181,8 @@ def _pairwise_leaf(a, lo, n, stride):
     return res
 
 
-@_inline
-def _pairwise_sum(a, lo, n, stride, stk, stv):
-    """
-    Return ``np.add.reduce`` of ``a[lo::stride][:n]`` bit for bit.
-
-    numpy sums blocks of at most 128 elements with eight interleaved partial sums and
-    splits longer ranges at ``n // 2`` rounded down to a multiple of 8, recursively; the
-    recursion runs here on the explicit stack ``stk`` (int64, 3 x 64) with the left sums in
-    ``stv`` (float64, 64).
-    """
-    if n <= _LEAF:
-        return _pairwise_leaf(a, lo, n, stride)
+def _pairwise_split(a, lo, n, stride, stk, stv):
+    """Return :func:`_pairwise_sum` for ``n > 128`` (the recursive split)."""
     # frame f: start stk[0, f], length stk[1, f], stage stk[2, f] (0: split pending,
     # 1: left half running, 2: right half running, left sum in stv[f])
     stk[0, 0] = lo
@@ -228,6 +218,25 @@ def _pairwise_sum(a, lo, n, stride, stk, stv):
         if sp == 0:
             total = value
     return total
+
+
+if numba is not None:       # not inlined: the loop rarely needs it (n_params >= 11)
+    _pairwise_split = numba.njit(nogil=True, _nrt=False)(_pairwise_split)
+
+
+@_inline
+def _pairwise_sum(a, lo, n, stride, stk, stv):
+    """
+    Return ``np.add.reduce`` of ``a[lo::stride][:n]`` bit for bit.
+
+    numpy sums blocks of at most 128 elements with eight interleaved partial sums and
+    splits longer ranges at ``n // 2`` rounded down to a multiple of 8, recursively; the
+    recursion runs on the explicit stack ``stk`` (int64, 3 x 64) with the left sums in
+    ``stv`` (float64, 64).
+    """
+    if n <= _LEAF:
+        return _pairwise_leaf(a, lo, n, stride)
+    return _pairwise_split(a, lo, n, stride, stk, stv)
 
 
 # ---------------------------------------------------------------------------- BLAS products
@@ -308,11 +317,17 @@ def _ddot(x, xo, y, yo, m, order):
 
 
 @_inline
-def _project(S, z, h, n, order):
-    """Set ``h = [z' theta; P z]``; return ``xi = z' g`` with ``g = h[1:]``."""
+def _products(S, z, h, n, order):
+    """Set ``h = [theta; P] z``, i.e. ``[z' theta; g]`` with ``g = P z``."""
     rows = n + 1
     for r in range(rows):
         h[r] = _gemv_row(S, r, rows, z, n, order)
+
+
+@_inline
+def _project(S, z, h, n, order):
+    """Set ``h = [z' theta; P z]``; return ``xi = z' g`` with ``g = h[1:]``."""
+    _products(S, z, h, n, order)
     return _ddot(z, 0, h, 1, n, order)
 
 
@@ -426,12 +441,15 @@ def _adf_factor(xi, opx, nu, eta, rho, book, phi_min):
 
 
 @_inline
-def _adapt_awrls(flags, prm, q, S, W, h, fst, z, y, n, order, stk, stv):
-    """Run one AWRLS step (``AWRLS._adapt``); return ``(ok, phi, e)``."""
-    xi = _project(S, z, h, n, order)
-    e = y - h[0]
+def _awrls_gain(flags, prm, fst, xi, e):
+    """
+    Return AWRLS's ``(ok, s, c, Lam, nu, phi)`` for the step (``AWRLS._adapt``).
+
+    ``theta += s g`` and ``C -= c g g'`` (``c == 0``: no directional update); ``Lam``,
+    ``nu`` and ``phi`` are the new forgetting state, stored once the step is committed.
+    """
     if not (math.isfinite(xi) and math.isfinite(e) and xi >= 0.0):
-        return False, 1.0, e
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0
     opx = 1.0 + xi
     e2 = e * e
     delayed = flags[_F_DELAYED] != 0
@@ -455,49 +473,70 @@ def _adapt_awrls(flags, prm, q, S, W, h, fst, z, y, n, order, stk, stv):
     else:
         phi = phi_c
     if not (math.isfinite(lam_acc) and math.isfinite(phi)):
-        return False, 1.0, e
-    if not _commit(S, W, h, n, e / opx, c, 1.0, q, False, stk, stv):
-        return False, 1.0, e
-    fst[_X_LAMBDA] = lam_acc
-    fst[_X_NU] = nu
-    fst[_X_PHI] = phi
-    return True, phi, e
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0
+    return True, e / opx, c, lam_acc, nu, phi
+
+
+@_inline
+def _ngrad_step(prm, S, W, z, e, n, order, stk, stv):
+    """Apply the normalised-gradient step (``NormalisedGradient._adapt``); return ok."""
+    zz = _ddot(z, 0, z, 0, n, order)
+    if not (math.isfinite(e) and math.isfinite(zz)):
+        return False
+    f = prm[_P_GAMMA] * e / (prm[_P_BIAS] + zz)
+    for j in range(n):
+        W[j] = z[j] * f + S[j]
+    if not math.isfinite(_pairwise_sum(W, 0, n, 1, stk, stv)):
+        return False
+    for j in range(n):
+        S[j] = W[j]
+    return True
 
 
 @_inline
 def _adapt(method, flags, prm, q, S, W, h, fst, z, y, n, order, stk, stv):
-    """Run the method's update with ``(z, y)``; return ``(ok, lam, e)`` (``_adapt``)."""
-    if method == _NGRAD:
-        e = y - _gemv_row(S, 0, n + 1, z, n, order)
-        zz = _ddot(z, 0, z, 0, n, order)
-        if not (math.isfinite(e) and math.isfinite(zz)):
-            return False, 1.0, e
-        f = prm[_P_GAMMA] * e / (prm[_P_BIAS] + zz)
-        for j in range(n):
-            W[j] = z[j] * f + S[j]
-        if not math.isfinite(_pairwise_sum(W, 0, n, 1, stk, stv)):
-            return False, 1.0, e
-        for j in range(n):
-            S[j] = W[j]
-        return True, 1.0, e
-    if method == _AWRLS:
-        return _adapt_awrls(flags, prm, q, S, W, h, fst, z, y, n, order, stk, stv)
-    xi = _project(S, z, h, n, order)
+    """
+    Run the method's update with ``(z, y)``; return ``(ok, lam, e)`` (``_adapt``).
+
+    One call site each for the products, the commit and the checks (the compiled size,
+    and so the compile time, grows with every inlined copy).
+    """
+    _products(S, z, h, n, order)
     e = y - h[0]
-    if method == _KALMAN:
-        lam = 1.0
-        den = prm[_P_R2] + xi
-    elif method == _WRLS:
-        lam = 1.0 - prm[_P_LAM0] * fst[_X_DEFICIT]
-        den = lam + xi
+    if method == _NGRAD:
+        return _ngrad_step(prm, S, W, z, e, n, order, stk, stv), 1.0, e
+    xi = _ddot(z, 0, h, 1, n, order)
+    lam_acc = 0.0
+    nu = 0.0
+    if method == _AWRLS:
+        ok, s, c, lam_acc, nu, lam = _awrls_gain(flags, prm, fst, xi, e)
+        div = 1.0
+        add_q = False
     else:
-        lam = prm[_P_LAM]
-        den = lam + xi
-    if not (math.isfinite(xi) and math.isfinite(e) and den > 0.0):
+        if method == _KALMAN:
+            div = 1.0
+            den = prm[_P_R2] + xi
+        elif method == _WRLS:
+            div = 1.0 - prm[_P_LAM0] * fst[_X_DEFICIT]
+            den = div + xi
+        else:
+            div = prm[_P_LAM]
+            den = div + xi
+        lam = div
+        add_q = method == _KALMAN
+        ok = math.isfinite(xi) and math.isfinite(e) and den > 0.0
+        s = 0.0
+        c = 0.0
+        if ok:
+            s = e / den
+            c = 1.0 / den
+    if not (ok and _commit(S, W, h, n, s, c, div, q, add_q, stk, stv)):
         return False, lam, e
-    if not _commit(S, W, h, n, e / den, 1.0 / den, lam, q, method == _KALMAN, stk, stv):
-        return False, lam, e
-    if method == _WRLS:
+    if method == _AWRLS:
+        fst[_X_LAMBDA] = lam_acc
+        fst[_X_NU] = nu
+        fst[_X_PHI] = lam
+    elif method == _WRLS:
         fst[_X_DEFICIT] *= prm[_P_LAM0]
     return True, lam, e
 
@@ -545,7 +584,8 @@ def run_kernel(u, y, i0, i1, flags, prm, q, S, z, ring, ist, fst, h, W, stk, stv
             ist[_S_K] += 1
             continue
         if frozen:
-            e = yi - _gemv_row(S, 0, n + 1, z, n, order)
+            _products(S, z, h, n, order)
+            e = yi - h[0]
             ok = math.isfinite(e)
             lam = _current_lam(method, prm, fst)
         else:
