@@ -37,14 +37,16 @@ leading bits ``T`` of ``5^q`` rounded down (``5^q = X 2^s`` with ``T <= X < T + 
 ``T = X`` exactly for 0 <= q <= 55). The 192-bit product ``P = w' T`` (``w'`` = ``w``
 shifted to 64 significant bits) lies at most ``w' < 2^64`` below the true ``w' X``, so its
 top 54 bits and the remainder decide the rounding unless the remainder is within ``2^64`` of
-a carry, which is then detected and left to ``float()``; a remainder of zero is a true tie
-only when ``T`` is exact. This is the idea of Lemire's fast number parsing (Lemire, "Number
-parsing at a gigabyte per second", Software: Practice and Experience 51, 2021, with
-Clinger's and Eisel's work before it), checked here with a full product instead of a
-truncated one. More than 19 digits: both ``w`` and ``w + 1`` are converted and the value is
-taken when they agree. Cells the conversion cannot settle (ambiguous carries, subnormal or
-out-of-range results, exponents beyond the table) are returned as byte ranges and converted
-with ``float()`` by :func:`read_two_columns`.
+a carry; a remainder of zero is a true tie only when ``T`` is exact. A possible carry means
+the value is (within 2^-64 relative) a double or a tie; when ``5^-q`` divides ``w`` it is one
+exactly and the integer quotient ``w / 5^-q`` is rounded instead, otherwise the cell is left
+to ``float()``. This is the idea of Lemire's fast number parsing (Lemire, "Number parsing at
+a gigabyte per second", Software: Practice and Experience 51, 2021, after Clinger and
+Eisel), with the full product instead of a truncated one. More than 19 digits: both ``w``
+and ``w + 1`` are converted and the value is taken when they agree. Cells the conversion
+cannot settle (ambiguous carries, subnormal or out-of-range results, exponents beyond the
+table) are returned as byte ranges and converted with ``float()`` by
+:func:`read_two_columns`.
 """
 
 from typing import Optional, Tuple
@@ -110,17 +112,13 @@ POW5 = _power_table()
 """``(hi, lo, shift, exact)``: ``5^q ~ (hi 2^64 + lo) 2^shift`` for ``q = Q_MIN + index``."""
 SMALL_POW5 = np.array([5 ** k for k in range(28)], dtype=np.uint64)
 """``5^k`` for ``k = 0 .. 27`` (the powers below 2^64)."""
-POW10 = np.array([10.0 ** k for k in range(23)])
-"""``10^k`` for ``k = 0 .. 22`` (exact doubles: Clinger's fast path)."""
 
 _U64 = np.uint64
 _MAX = _U64(0xFFFFFFFFFFFFFFFF)
-_M32 = _U64(0xFFFFFFFF)
 _ONE = _U64(1)
 _ZERO = _U64(0)
 _SIGN = _U64(1 << 63)
 _MANT = _U64((1 << 52) - 1)
-_S32 = _U64(32)
 _TEN = _U64(10)
 _BIT53 = _U64(1 << 53)
 _TOP = _U64(1 << 63)
@@ -147,12 +145,12 @@ if numba is not None:
         return sig, codegen
 
     @intrinsic
-    def _double_bits(typingctx, x):
-        """Return the IEEE bits of a float64 as uint64."""
-        sig = types.uint64(types.float64)
+    def _ctlz(typingctx, x):
+        """Return the number of leading zero bits of a uint64 (``llvm.ctlz``)."""
+        sig = types.uint64(types.uint64)
 
         def codegen(context, builder, signature, args):
-            return builder.bitcast(args[0], ir.IntType(64))
+            return builder.ctlz(args[0], ir.Constant(ir.IntType(1), 0))
         return sig, codegen
 else:  # pragma: no cover - numba is a declared dependency
     def _mul64(a, b):
@@ -160,35 +158,16 @@ else:  # pragma: no cover - numba is a declared dependency
         prod = int(a) * int(b)
         return _U64(prod >> 64), _U64(prod & 0xFFFFFFFFFFFFFFFF)
 
-    def _double_bits(x):
-        """Return the IEEE bits of a float64 as uint64."""
-        return np.float64(x).view(np.uint64)
+    def _ctlz(x):
+        """Return the number of leading zero bits of a uint64."""
+        return _U64(64 - int(x).bit_length())
 
 
 @_inline
 def _clz(w):
     """Return ``(w << n, n)`` with ``n`` the leading zero bits of a nonzero uint64."""
-    clz = 0
-    x = w
-    if x < _U64(1 << 32):
-        x = x << _U64(32)
-        clz += 32
-    if x < _U64(1 << 48):
-        x = x << _U64(16)
-        clz += 16
-    if x < _U64(1 << 56):
-        x = x << _U64(8)
-        clz += 8
-    if x < _U64(1 << 60):
-        x = x << _U64(4)
-        clz += 4
-    if x < _U64(1 << 62):
-        x = x << _U64(2)
-        clz += 2
-    if x < _TOP:
-        x = x << _ONE
-        clz += 1
-    return x, clz
+    n = _ctlz(w)
+    return w << n, np.int64(n)
 
 
 @_inline
@@ -205,6 +184,28 @@ def _pack(m53, e2, neg):
     return True, bits
 
 
+def _exact_quotient(w, q, neg, small5):
+    """
+    Return ``(ok, bits)`` of ``w 10^q`` when ``5^-q`` divides ``w`` (then it is exact).
+
+    ``w 10^q = (w / 5^-q) 2^q``: the integer quotient is rounded to 53 bits (ties to even).
+    Compiled on its own, not inlined: only exact doubles and ties get here.
+    """
+    if -27 <= q < 0 and w % small5[-q] == _ZERO:
+        x, clz = _clz(w // small5[-q])
+        m53 = x >> _U64(11)
+        low = x & _U64(0x7FF)
+        if low > _U64(0x400) or (low == _U64(0x400) and (m53 & _ONE)):
+            m53 += _ONE
+        return _pack(m53, 1086 + q - clz, neg)
+    return False, _ZERO
+
+
+if numba is not None:
+    _exact_quotient = numba.njit(nogil=True)(_exact_quotient)
+    _exact_quotient.__doc__ = _exact_quotient.py_func.__doc__
+
+
 @_inline
 def _to_double_bits(w, q, neg, tables):
     """
@@ -213,13 +214,7 @@ def _to_double_bits(w, q, neg, tables):
     ``ok`` is False when the rounding cannot be settled or the result is not a normal
     double; the caller then leaves the cell to ``float()``.
     """
-    hi_t, lo_t, shift_t, exact_t, small5, pow10 = tables
-    if w <= _BIT53 and -22 <= q <= 22:
-        # Clinger: w and 10^|q| are exact doubles, so one IEEE operation rounds correctly
-        v = np.float64(w)
-        v = v * pow10[q] if q >= 0 else v / pow10[-q]
-        bits = _double_bits(v)
-        return True, (bits | _SIGN) if neg else bits
+    hi_t, lo_t, shift_t, exact_t, small5 = tables
     if q < Q_MIN or q > Q_MAX:
         return False, _ZERO
     idx = q - Q_MIN
@@ -237,16 +232,8 @@ def _to_double_bits(w, q, neg, tables):
     exact = exact_t[idx]
     if not exact and (p2 & mask) == mask and p1 == _MAX and p0 > _MAX - x:
         # The true product lies within 2^64 above P and may carry into the mantissa. That
-        # happens for values that are exactly a double or a tie, i.e. w 10^q = (w / 5^-q)
-        # 2^q with 5^-q dividing w: round that integer quotient to 53 bits exactly.
-        if -27 <= q < 0 and w % small5[-q] == _ZERO:
-            x, clz = _clz(w // small5[-q])
-            m53 = x >> _U64(11)
-            low = x & _U64(0x7FF)
-            if low > _U64(0x400) or (low == _U64(0x400) and (m53 & _ONE)):
-                m53 += _ONE
-            return _pack(m53, 1086 + q - clz, neg)
-        return False, _ZERO
+        # happens for values that are exactly a double or a tie (5^-q divides w).
+        return _exact_quotient(w, q, neg, small5)
     m54 = p2 >> _U64(sh)
     m53 = m54 >> _ONE
     if m54 & _ONE:
@@ -254,12 +241,6 @@ def _to_double_bits(w, q, neg, tables):
         if not tie or (m53 & _ONE):
             m53 += _ONE
     return _pack(m53, 137 + top + 1 + shift_t[idx] + q - clz + 1075, neg)
-
-
-@_inline
-def _is_digit(c):
-    """Return True for the ASCII digits."""
-    return 48 <= c <= 57
 
 
 @_inline
@@ -284,14 +265,16 @@ def _parse_decimal(buf, i):
     first = i
     while buf[i] == 48:             # leading zeros are not significant
         i += 1
-    while _is_digit(buf[i]):
-        d = np.int64(buf[i]) - 48
+    while True:
+        d = _U64(buf[i]) - _U64(48)
+        if d > _U64(9):
+            break
         if n_sig < 19:
-            w = w * _TEN + _U64(d)
+            w = w * _TEN + d
             n_sig += 1
         else:
             q += 1
-            if d != 0:
+            if d != _ZERO:
                 truncated = True
         i += 1
     n_digits = i - first
@@ -302,13 +285,15 @@ def _parse_decimal(buf, i):
             while buf[i] == 48:
                 i += 1
             q -= i - first
-        while _is_digit(buf[i]):
-            d = np.int64(buf[i]) - 48
+        while True:
+            d = _U64(buf[i]) - _U64(48)
+            if d > _U64(9):
+                break
             if n_sig < 19:
-                w = w * _TEN + _U64(d)
+                w = w * _TEN + d
                 n_sig += 1
                 q -= 1
-            elif d != 0:
+            elif d != _ZERO:
                 truncated = True
             i += 1
         n_digits += i - first
@@ -324,7 +309,7 @@ def _parse_decimal(buf, i):
             i += 1
         first = i
         ex = 0
-        while _is_digit(buf[i]):
+        while 48 <= buf[i] <= 57:
             if ex < 100000:
                 ex = ex * 10 + (np.int64(buf[i]) - 48)
             i += 1
@@ -457,7 +442,7 @@ def read_two_columns(raw: bytes, start: int, ncols: int, cu: int, cy: int,
     hard_row = np.zeros(MAX_HARD, dtype=np.int64)
     hard_col = np.zeros(MAX_HARD, dtype=np.int64)
     counts = np.zeros(3, dtype=np.int64)
-    tables = POW5 + (SMALL_POW5, POW10)
+    tables = POW5 + (SMALL_POW5,)
     hard_text = []
     for buf, begin, stop, offset in pieces:
         if begin >= stop:
