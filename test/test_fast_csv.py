@@ -19,7 +19,9 @@ Oracles: Python's ``float()`` (correctly rounded) for every number, bit for bit,
 ``load_csv(..., fast=False)`` for every file, good or bad (same record, same message).
 """
 
+import csv
 from decimal import Decimal, getcontext
+import io
 
 import numpy as np
 import pytest
@@ -144,3 +146,28 @@ def test_same_column_twice_and_other_columns_unparsed(tmp_path):
     raw = p.read_bytes()
     assert fast_csv.read_two_columns(raw, raw.index(b'\n') + 1, 3, 1, 1) is not None
     assert fast_csv.read_two_columns(raw, raw.index(b'\n') + 1, 3, 1, 2) is None
+
+
+def _csv_writer_bytes(k, values):
+    text = io.StringIO()
+    writer = csv.writer(text)
+    for kk, row in zip(k.tolist(), values.tolist()):
+        writer.writerow([kk, *map(repr, row)])
+    return text.getvalue().encode()
+
+
+def test_writer_gives_the_bytes_of_csv_writer_with_repr():
+    everywhere, typical = _random_doubles(40000, seed=11)
+    rng = np.random.default_rng(12)
+    powers = [s * 2.0 ** e for e in range(-140, 60) for s in (1.0, -1.0)]
+    special = [0.0, -0.0, 1.0, 0.1, 0.3, 1e16, 1e15, 9999999999999998.0, 1e-5, 1e-4,
+               123456789.0, 2.0 ** 53, 5e-324, 2.2250738585072014e-308, 1.7976931348623157e308,
+               1e22, 1e-39, 1e-40, 0.5, 1.5, 100.0, 1e-300, 3.0e-5, float(2 ** 60)]
+    values = np.array(everywhere + typical + powers + special + rng.random(5000).tolist())
+    values = values[:values.size // 6 * 6].reshape(-1, 6)
+    k = np.arange(values.shape[0]) * 997
+    stream = io.BytesIO()
+    fast_csv.write_rows(stream, k, values, chunk_bytes=1 << 14)     # many buffer refills
+    assert stream.getvalue() == _csv_writer_bytes(k, values)
+    with pytest.raises(ValueError, match='one row per k'):
+        fast_csv.write_rows(io.BytesIO(), k[:3], values[:2])
