@@ -34,6 +34,7 @@ written), 2 for an invalid command line. Errors are one line on stderr, without 
 
 import argparse
 import csv
+import io
 import json
 import math
 import os
@@ -55,6 +56,9 @@ from servo_ident.estimation.validation import (arx_least_squares, autocorrelatio
 PROG = 'servo-ident'
 PROGRESS_MIN_SAMPLES = 20000
 """Records at least this long get a progress bar (on a terminal, unless --quiet)."""
+FAST_WRITE_MIN_ROWS = 20000
+"""Estimates files at least this long are written by the compiled writer (unless
+--engine python)."""
 
 # command-line flag -> estimator option (make_estimator keyword)
 METHOD_FLAGS = {
@@ -470,9 +474,21 @@ def run_record(est, rec: SampleRecord, progress: Optional[_Progress] = None,
     return k, theta, lam, error
 
 
-def write_estimates(path: str | Path, labels: Sequence[str], k, theta, lam, error) -> None:
-    """Write ``k, a1..a_na, b1..b_nb, lambda, error`` rows with round-trip precision."""
+def write_estimates(path: str | Path, labels: Sequence[str], k, theta, lam, error,
+                    fast: Optional[bool] = None) -> None:
+    """
+    Write ``k, a1..a_na, b1..b_nb, lambda, error`` rows with round-trip precision.
+
+    The numbers are ``repr`` (CSV as ``csv.writer`` writes it). ``fast`` (default: for
+    :data:`FAST_WRITE_MIN_ROWS` rows and more) formats them with the compiled writer of
+    :mod:`servo_ident.fast_csv`, which gives the same bytes about ten times faster.
+    """
+    if fast is None:
+        fast = len(k) >= FAST_WRITE_MIN_ROWS
     try:
+        if fast:
+            _write_estimates_fast(path, labels, k, theta, lam, error)
+            return
         with open(path, 'w', newline='') as stream:
             writer = csv.writer(stream)
             writer.writerow(['k', *labels, 'lambda', 'error'])
@@ -480,6 +496,18 @@ def write_estimates(path: str | Path, labels: Sequence[str], k, theta, lam, erro
                 writer.writerow([row[0], *map(repr, row[1]), repr(row[2]), repr(row[3])])
     except OSError as err:
         raise CliError(f'cannot write {str(path)!r}: {err.strerror}', 1) from None
+
+
+def _write_estimates_fast(path, labels, k, theta, lam, error, rows: int = 1 << 16) -> None:
+    """Write the estimates file with ``fast_csv.write_rows``, ``rows`` rows at a time."""
+    from servo_ident.fast_csv import write_rows
+    header = io.StringIO()
+    csv.writer(header).writerow(['k', *labels, 'lambda', 'error'])
+    with open(path, 'wb') as stream:
+        stream.write(header.getvalue().encode())
+        for a in range(0, len(k), rows):
+            b = a + rows
+            write_rows(stream, k[a:b], np.column_stack((theta[a:b], lam[a:b], error[a:b])))
 
 
 def _write_json(path: str | Path, data: dict) -> None:
@@ -620,7 +648,8 @@ def cmd_identify(args) -> int:
         'outputs': {'estimates': args.out, 'plot': args.plot, 'json': args.json},
     }
     if args.out:
-        write_estimates(args.out, labels, k, theta, lam, error)
+        write_estimates(args.out, labels, k, theta, lam, error,
+                        False if _engine(args) == 'python' else None)
     if args.plot:
         from servo_ident import report
         run = report.Run(args.method, args.method, k, theta, lam, error)

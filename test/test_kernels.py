@@ -262,10 +262,10 @@ def _identify(args, engine, tmp_path, tag):
     return out.read_bytes(), summary
 
 
-@pytest.mark.parametrize('method', ['awrls', 'rls'])
-def test_cli_engines_give_identical_files(tmp_path, method):
+@pytest.mark.parametrize('method, n', [('awrls', 25000), ('rls', 4000)])
+def test_cli_engines_give_identical_files(tmp_path, method, n):
     bit_identical(STRUCTURE.n_params)
-    u, y = record(4000, seed=8, faults=False)
+    u, y = record(n, seed=8, faults=False)
     data = tmp_path / 'data.csv'
     with open(data, 'w') as stream:
         stream.write('t,u,y\n')
@@ -275,7 +275,7 @@ def test_cli_engines_give_identical_files(tmp_path, method):
             '--start', '7', '--trace-max', '1e5']
     ref = _identify(args, 'python', tmp_path, 'py')
     assert _identify(args, 'compiled', tmp_path, 'c') == ref
-    assert ref[1]['n_updates'] == 4000 - 7 - 3
+    assert ref[1]['n_updates'] == n - 7 - 3
 
 
 def test_cli_engines_agree_on_a_bag_with_gaps(tmp_path, capsys):
