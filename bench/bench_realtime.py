@@ -30,8 +30,8 @@ Command i answers sample k(i): the latest sample it can answer such that k(i) - 
 decreases (the n-th command answers the n-th joint state the MIAC saw; a dropped joint
 state shifts the rest by one), which is exact without drops and a lower bound with them.
 
-Reported: command latency (publish -> command received) p50 / p99 / max [us], the fraction of samples whose command arrived after the next sample was
-due (``late``: latency > T_s; the plant's own count of samples without a fresh command is
+Reported: command latency (publish -> command received) p50 / p99 / max [us], the fraction
+of samples whose command arrived after the next sample was due (``late``: latency > T_s; the plant's own count of samples without a fresh command is
 ``plant_late``), the loop rate achieved (samples / wall s) and samples skipped to catch up
 (``resync``). ``--profile S`` runs the one-process layout at the first rate under cProfile
 for S seconds and prints the top functions by own time; ``--costs S`` times each node
@@ -51,6 +51,7 @@ import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.logging import LoggingSeverity
+import yaml
 
 from servo_ident import demo
 from servo_ident.nodes.identifier import Identifier
@@ -103,9 +104,15 @@ def time_callbacks() -> dict:
     return costs
 
 
-def overrides(sample_time: float) -> dict:
-    """Return the parameter overrides of every node at ``sample_time``."""
-    return {'sample_time': sample_time, 'use_sim_time': False}
+#: Extra MIAC parameters (``--miac name=value``), e.g. ``tuning=manual`` to take the
+#: per-cycle redesign out of the loop.
+MIAC_EXTRA = {}
+
+
+def overrides(sample_time: float, node: str = '') -> dict:
+    """Return the parameter overrides of a node at ``sample_time``."""
+    extra = MIAC_EXTRA if node == 'miac' else {}
+    return {'sample_time': sample_time, 'use_sim_time': False, **extra}
 
 
 def start_processes(domain: int, sample_time: float, log_dir: str) -> list:
@@ -115,7 +122,7 @@ def start_processes(domain: int, sample_time: float, log_dir: str) -> list:
     for name in ('identifier', 'miac'):
         args = [sys.executable, '-m', f'servo_ident.nodes.{name}', '--ros-args',
                 '--params-file', PARAMS]
-        for k, v in overrides(sample_time).items():
+        for k, v in overrides(sample_time, name).items():
             args += ['-p', f'{k}:={str(v).lower() if isinstance(v, bool) else v}']
         with open(os.path.join(log_dir, f'realtime_{name}.log'), 'w') as log:
             procs.append(subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT))
@@ -172,7 +179,7 @@ def run(layout: str, rate: float, seconds: float, domain: int, log_dir: str,
             nodes.append(Identifier(context=context, cli_args=cli,
                                     parameter_overrides=demo._parameters(overrides(ts))))
             nodes.append(Miac(context=context, cli_args=cli,
-                              parameter_overrides=demo._parameters(overrides(ts))))
+                              parameter_overrides=demo._parameters(overrides(ts, 'miac'))))
         plant = TimedPlant(context=context, cli_args=cli, parameter_overrides=demo._parameters(
             {'mode': 'realtime', 'sample_time': ts, 'publish_pressures': False,
              'substeps': max(10, int(round(10 * ts / 1e-3)))}))
@@ -266,10 +273,15 @@ def main() -> int:
     parser.add_argument('--costs', type=float, default=0.0, metavar='S',
                         help='time the callbacks of the one-process layout at the first rate '
                         'for S s (per-call cost table)')
+    parser.add_argument('--miac', action='append', default=[], metavar='NAME=VALUE',
+                        help='an extra MIAC parameter (YAML value), e.g. tuning=manual')
     parser.add_argument('--figure', metavar='PNG')
     parser.add_argument('--log-dir', default='/tmp')
     opts = parser.parse_args()
     rates = [float(r) for r in opts.rates.split(',')]
+    for item in opts.miac:
+        name, _, value = item.partition('=')
+        MIAC_EXTRA[name] = yaml.safe_load(value)
     domain = 50 + os.getpid() % 40
     results = []
     print(HEADER, flush=True)
