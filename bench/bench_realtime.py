@@ -31,8 +31,8 @@ decreases (the n-th command answers the n-th joint state the MIAC saw; a dropped
 state shifts the rest by one), which is exact without drops and a lower bound with them.
 
 Reported: command latency (publish -> command received) p50 / p99 / max [us], the fraction
-of samples whose command arrived after the next sample was due (``late``: latency > T_s; the plant's own count of samples without a fresh command is
-``plant_late``), the loop rate achieved (samples / wall s) and samples skipped to catch up
+of samples whose command arrived after the next sample was due (``late``: latency > T_s;
+the plant's own count of samples without a fresh command is ``plant_late``), the loop rate achieved (samples / wall s) and samples skipped to catch up
 (``resync``). ``--profile S`` runs the one-process layout at the first rate under cProfile
 for S seconds and prints the top functions by own time; ``--costs S`` times each node
 callback there instead (perf_counter), which distorts far less. ``--figure`` draws the latency
@@ -51,12 +51,12 @@ import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.logging import LoggingSeverity
-import yaml
 
 from servo_ident import demo
 from servo_ident.nodes.identifier import Identifier
 from servo_ident.nodes.miac import Miac
 from servo_ident.nodes.plant import Plant
+import yaml
 
 PARAMS = str(demo.DEFAULT_PARAMS)
 WARM_UP = 2.0    # wall s after the first command before the measured window opens
