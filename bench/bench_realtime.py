@@ -32,7 +32,8 @@ state shifts the rest by one), which is exact without drops and a lower bound wi
 
 Reported: command latency (publish -> command received) p50 / p99 / max [us], the fraction
 of samples whose command arrived after the next sample was due (``late``: latency > T_s;
-the plant's own count of samples without a fresh command is ``plant_late``), the loop rate achieved (samples / wall s) and samples skipped to catch up
+the plant's own count of samples without a fresh command is ``plant_late``), the loop
+rate achieved (samples / wall s) and samples skipped to catch up
 (``resync``). ``--profile S`` runs the one-process layout at the first rate under cProfile
 for S seconds and prints the top functions by own time; ``--costs S`` times each node
 callback there instead (perf_counter), which distorts far less. ``--figure`` draws the latency
