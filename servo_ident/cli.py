@@ -265,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument('--quiet', action='store_true', help='no progress bar, no text summary')
     g.add_argument('--engine', choices=ENGINES,
                    help='python: the reference implementation throughout; compiled: the '
-                        'numba loop and CSV reader (same results, ~100x faster); auto: '
+                        'numba loop, CSV reader and writer (same results, 50-100x faster); auto: '
                         'compiled for long records (default: $SERVO_IDENT_ENGINE or auto)')
     p.set_defaults(func=cmd_identify)
 

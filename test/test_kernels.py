@@ -22,6 +22,8 @@ fallback order must agree to rounding.
 """
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -300,3 +302,16 @@ def test_cli_refuses_an_engine_it_cannot_honour(tmp_path, capsys, monkeypatch):
     rc = main(['identify', str(data), '--u', 'u', '--y', 'y', '--quiet'])
     assert rc == 2
     assert "SERVO_IDENT_ENGINE='turbo' is not one of" in capsys.readouterr().err
+
+
+def test_loading_the_kernels_defers_scipy_and_keeps_numba_blas_working():
+    code = ('import sys, numpy as np, numba\n'
+            'from servo_ident.estimation import ArxStructure, make_estimator, kernels\n'
+            'kernels.run_compiled(make_estimator("rls", ArxStructure()), np.ones(9), '
+            'np.ones(9))\n'
+            'assert "scipy.linalg" not in sys.modules, "scipy.linalg imported"\n'
+            'dot = numba.njit(lambda a, b: np.dot(a, b))\n'
+            'assert dot(np.eye(3), np.arange(3.0)).tolist() == [0.0, 1.0, 2.0]\n'
+            'assert "scipy.linalg" in sys.modules\n')
+    done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

@@ -18,8 +18,9 @@ Offline helper: run an estimator over whole records (built on the step API).
 Two engines do the work. ``python`` is the reference: the estimator's own per-sample
 ``_advance``. ``compiled`` is the numba loop of :mod:`servo_ident.estimation.kernels`, which
 implements the same recursion for RLS, WRLS, AWRLS, the Kalman filter and the normalised
-gradient, agrees with the reference to rounding (not bit for bit: see that module) and runs
-about a hundred times faster. ``auto`` (the default) takes the compiled loop for records of
+gradient, gives the same bits where numpy's BLAS is the OpenBLAS family it emulates (else
+the same values to rounding; see that module) and runs 50 to 100 times faster (~0.1 us per
+sample at six parameters). ``auto`` (the default) takes the compiled loop for records of
 at least :data:`AUTO_MIN_SAMPLES` samples when it supports the estimator, where it pays for
 its start-up (importing numba and loading the cached machine code, about half a second);
 the environment variable ``SERVO_IDENT_ENGINE`` overrides the default.
