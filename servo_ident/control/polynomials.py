@@ -18,13 +18,16 @@ Small-polynomial helpers for the per-cycle path.
 Arrays hold coefficients in ascending powers of ``z^-1``, which read in descending powers
 of ``z`` give the roots directly (see :mod:`servo_ident.control.model`). :func:`poly_roots`
 is ``numpy.roots`` without its generality: the companion matrix of a degree-3 to 8
-polynomial is built from a cached shift matrix, about half the cost of ``numpy.roots``.
+polynomial is built from a cached shift matrix and handed straight to LAPACK's ``dgeev``
+(the routine behind ``numpy.linalg.eigvals``, without its wrapper checks), about a quarter of
+the cost of ``numpy.roots``.
 """
 
 import cmath
 from functools import lru_cache
 
 import numpy as np
+from scipy.linalg.lapack import dgeev
 
 
 def poly_add(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -38,7 +41,7 @@ def poly_add(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 @lru_cache(maxsize=32)
 def _shift(n: int) -> np.ndarray:
-    s = np.eye(n, k=-1)
+    s = np.asfortranarray(np.eye(n, k=-1))
     s.setflags(write=False)
     return s
 
@@ -66,10 +69,14 @@ def poly_roots(p) -> np.ndarray:
     if n <= 2:
         roots = np.array(_small_roots(core.tolist()), dtype=complex)
         return np.concatenate([roots, np.zeros(origin, dtype=complex)]) if origin else roots
-    c = _shift(n).copy()
+    c = _shift(n).copy(order='F')
     c[0] = core[1:]
     c[0] /= -core[0]
-    roots = np.linalg.eigvals(c).astype(complex, copy=False)
+    wr, wi, _, _, info = dgeev(c, compute_vl=0, compute_vr=0)
+    if info == 0:
+        roots = wr + 1j * wi
+    else:                                           # let numpy raise its LinAlgError
+        roots = np.linalg.eigvals(c).astype(complex, copy=False)
     if origin:
         roots = np.concatenate([roots, np.zeros(origin, dtype=complex)])
     return roots
