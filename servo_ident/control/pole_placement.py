@@ -64,6 +64,7 @@ import math
 from typing import Optional, Sequence
 
 import numpy as np
+from scipy.linalg.lapack import dgesdd
 
 from servo_ident.control.design import Design, DesignRejected
 from servo_ident.control.model import ArxModel
@@ -162,16 +163,18 @@ def _rows(p: np.ndarray, n: int) -> np.ndarray:
 def _solve(M: np.ndarray, rhs: np.ndarray, cond_max: float) -> np.ndarray:
     """Solve the column-scaled square system by SVD; refuse it when ill-conditioned."""
     scale = np.sqrt((M * M).sum(axis=0))
-    if not np.all(scale > 0.0):
+    if not scale.min() > 0.0:
         raise DesignRejected(RULE, 'Sylvester matrix has a zero column (B = 0?)')
     Ms = M / scale
-    u, sv, vt = np.linalg.svd(Ms)
+    u, sv, vt, info = dgesdd(Ms)         # numpy.linalg.svd's routine, without its wrapper
+    if info != 0:
+        u, sv, vt = np.linalg.svd(Ms)    # raises LinAlgError
     cond = sv[0] / sv[-1] if sv[-1] > 0.0 else math.inf
     if not cond <= cond_max:
         raise DesignRejected(RULE, f'Sylvester matrix ill-conditioned (cond {cond:.3g} > '
                                    f'{cond_max:.3g}): A and B nearly share a root')
     x = (vt.T @ ((u.T @ rhs) / sv)) / scale
-    if not np.all(np.isfinite(x)):
+    if not all(map(math.isfinite, x.tolist())):
         raise DesignRejected(RULE, 'Diophantine solution is not finite')
     return x
 
