@@ -24,6 +24,7 @@ Polynomials in ``z^-1`` are stored as coefficient arrays in ascending powers of 
 polynomial product built from these arrays, which is why the control modules never convert.
 """
 
+import cmath
 import math
 
 import numpy as np
@@ -215,13 +216,26 @@ class ArxModel:
         The continuous equivalent ``s = ln(p) / T0`` of each such pole gives the natural
         frequency ``omega = |s|`` [rad/s] and damping ``zeta = -Re(s) / |s|``.
         """
-        p = self.poles
-        p = p[p.imag > 0.0]
-        if p.size == 0:
+        pairs = self.pole_pairs()
+        if not pairs:
             return np.empty(0), np.empty(0)
-        s = np.log(p) / self.T0
-        omega = np.abs(s)
-        return omega, -s.real / omega
+        omega, zeta = zip(*pairs)
+        return np.array(omega), np.array(zeta)
+
+    def pole_pairs(self):
+        """
+        Return :meth:`pole_frequencies` as a list of ``(omega, zeta)`` float pairs.
+
+        The per-cycle form (plain floats, no small arrays), in the order of :attr:`poles`.
+        """
+        T0 = self.T0
+        out = []
+        for p in self.poles.tolist():
+            if p.imag > 0.0:
+                s = cmath.log(p) / T0
+                omega = abs(s)
+                out.append((omega, -s.real / omega))
+        return out
 
     def frequency_response(self, omega) -> np.ndarray:
         """Return ``G(e^{j omega T0}) = z^-d B / A`` at the angular frequencies ``omega``."""

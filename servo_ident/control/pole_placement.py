@@ -103,6 +103,16 @@ def pair_roots(omega: float, zeta: float, T0: float) -> np.ndarray:
                      cmath.exp(T0 * omega * (-zeta - root))])
 
 
+@lru_cache(maxsize=64)
+def _dominant_pair(omega: float, zeta: float, T0: float):
+    """Return read-only :func:`pair_polynomial` and :func:`pair_roots` (same every cycle)."""
+    poly = pair_polynomial(omega, zeta, T0)
+    roots = pair_roots(omega, zeta, T0)
+    poly.setflags(write=False)
+    roots.setflags(write=False)
+    return poly, roots
+
+
 def _check_poles(poles) -> np.ndarray:
     p = np.array(poles, dtype=complex).ravel()
     if not np.all(np.isfinite(p)):
@@ -127,10 +137,11 @@ def desired_poles(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float 
     ``resonance_zeta`` (None: none kept), in order of rising natural frequency.
     """
     T0 = model.T0
-    polys = [pair_polynomial(omega, zeta, T0)]
-    roots = [pair_roots(omega, zeta, T0)]
+    poly, root = _dominant_pair(omega, zeta, T0)
+    polys = [poly.copy()]
+    roots = [root.copy()]
     if resonance_zeta is not None:
-        for w_p, z_p in sorted(zip(*model.pole_frequencies())):
+        for w_p, z_p in sorted(model.pole_pairs()):
             if w_p > omega:
                 z_new = max(z_p, resonance_zeta)
                 polys.append(pair_polynomial(w_p, z_new, T0))
