@@ -62,20 +62,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from servo_ident.numba_start import defer_blas_check
-
-try:
-    from llvmlite import ir
-    import numba
-    from numba.core import types
-    from numba.extending import intrinsic
-except ImportError:  # pragma: no cover - numba is a declared dependency
-    numba = None
-
-#: True when the compiled scanner is available.
-HAVE_NUMBA = numba is not None
-if HAVE_NUMBA:
-    defer_blas_check()
+from servo_ident.compiled import compiled, HAVE_NUMBA, inline, intrinsic, ir, numba, types
 
 Q_MIN, Q_MAX = -342, 308
 """Decimal exponents covered by the power-of-five table."""
@@ -133,11 +120,6 @@ _BIT53 = _U64(1 << 53)
 _TOP = _U64(1 << 63)
 
 
-def _inline(func):
-    """Return ``func`` inlined into the compiled scanner (unchanged without numba)."""
-    return func if numba is None else numba.njit(inline='always')(func)
-
-
 if numba is not None:
     @intrinsic
     def _mul64(typingctx, a, b):
@@ -172,14 +154,14 @@ else:  # pragma: no cover - numba is a declared dependency
         return _U64(64 - int(x).bit_length())
 
 
-@_inline
+@inline
 def _clz(w):
     """Return ``(w << n, n)`` with ``n`` the leading zero bits of a nonzero uint64."""
     n = _ctlz(w)
     return w << n, np.int64(n)
 
 
-@_inline
+@inline
 def _pack(m53, e2, neg):
     """Return ``(ok, bits)`` of ``m53 2^(e2 - 1075)``, ``m53`` in [2^52, 2^53]."""
     if m53 == _BIT53:
@@ -210,12 +192,10 @@ def _exact_quotient(w, q, neg, small5):
     return False, _ZERO
 
 
-if numba is not None:
-    _exact_quotient = numba.njit(nogil=True, _nrt=False)(_exact_quotient)
-    _exact_quotient.__doc__ = _exact_quotient.py_func.__doc__
+_exact_quotient = compiled(_exact_quotient, cache=False)
 
 
-@_inline
+@inline
 def _to_double_bits(w, q, neg, tables):
     """
     Return ``(ok, bits)`` of the double nearest to ``w 10^q`` (``w`` uint64, nonzero).
@@ -252,7 +232,43 @@ def _to_double_bits(w, q, neg, tables):
     return _pack(m53, 137 + top + 1 + shift_t[idx] + q - clz + 1075, neg)
 
 
-@_inline
+@inline
+def _sign(buf, i):
+    """Return ``(negative, position after)`` of an optional ``+`` or ``-`` at ``buf[i]``."""
+    c = buf[i]
+    if c == 43 or c == 45:
+        return c == 45, i + 1
+    return False, i
+
+
+@inline
+def _digits(buf, i, w, n_sig, truncated, fraction):
+    """
+    Take the digits at ``buf[i]`` into ``w`` (19 significant at most).
+
+    Return ``(i, w, n_sig, shift, truncated)``: ``shift`` is what the exponent of ``w``
+    changes by (digits taken after the point lower it, integer digits dropped raise it).
+    """
+    shift = 0
+    while True:
+        d = _U64(buf[i]) - _U64(48)
+        if d > _U64(9):
+            break
+        if n_sig < 19:
+            w = w * _TEN + d
+            n_sig += 1
+            if fraction:
+                shift -= 1
+        else:
+            if not fraction:
+                shift += 1
+            if d != _ZERO:
+                truncated = True
+        i += 1
+    return i, w, n_sig, shift, truncated
+
+
+@inline
 def _parse_decimal(buf, i):
     """
     Parse ``[+-]digits[.digits][(e|E)[+-]digits]`` at ``buf[i]`` (a LF follows somewhere).
@@ -262,11 +278,7 @@ def _parse_decimal(buf, i):
     nonzero digit was dropped. ``ok`` is False when there is no digit, or an exponent
     without digits.
     """
-    neg = False
-    c = buf[i]
-    if c == 43 or c == 45:
-        neg = c == 45
-        i += 1
+    neg, i = _sign(buf, i)
     w = _ZERO
     n_sig = 0
     q = 0
@@ -274,18 +286,8 @@ def _parse_decimal(buf, i):
     first = i
     while buf[i] == 48:             # leading zeros are not significant
         i += 1
-    while True:
-        d = _U64(buf[i]) - _U64(48)
-        if d > _U64(9):
-            break
-        if n_sig < 19:
-            w = w * _TEN + d
-            n_sig += 1
-        else:
-            q += 1
-            if d != _ZERO:
-                truncated = True
-        i += 1
+    i, w, n_sig, shift, truncated = _digits(buf, i, w, n_sig, truncated, False)
+    q += shift
     n_digits = i - first
     if buf[i] == 46:
         i += 1
@@ -294,28 +296,14 @@ def _parse_decimal(buf, i):
             while buf[i] == 48:
                 i += 1
             q -= i - first
-        while True:
-            d = _U64(buf[i]) - _U64(48)
-            if d > _U64(9):
-                break
-            if n_sig < 19:
-                w = w * _TEN + d
-                n_sig += 1
-                q -= 1
-            elif d != _ZERO:
-                truncated = True
-            i += 1
+        i, w, n_sig, shift, truncated = _digits(buf, i, w, n_sig, truncated, True)
+        q += shift
         n_digits += i - first
     if n_digits == 0:
         return False, i, w, q, neg, truncated
     c = buf[i]
     if c == 101 or c == 69:
-        i += 1
-        e_neg = False
-        c = buf[i]
-        if c == 43 or c == 45:
-            e_neg = c == 45
-            i += 1
+        e_neg, i = _sign(buf, i + 1)
         first = i
         ex = 0
         while 48 <= buf[i] <= 57:
@@ -418,18 +406,7 @@ def _scan_columns(buf, start, stop, row0, ncols, cu, cy, limit, u_bits, y_bits, 
     return status
 
 
-def _compiled(func):
-    """
-    Return ``func`` compiled with ``numba.njit(cache=True)`` (unchanged without numba).
-
-    ``_nrt=False``: the scanner and the formatter allocate nothing, and without numba's
-    reference counting the array arguments of the inlined helpers cost nothing (with it,
-    the atomic counter updates took longer than the arithmetic).
-    """
-    return func if numba is None else numba.njit(cache=True, nogil=True, _nrt=False)(func)
-
-
-scan_columns = _compiled(_scan_columns)
+scan_columns = compiled(_scan_columns)
 """The compiled :func:`_scan_columns` (the plain function without numba)."""
 
 _BLANKS = b' \t\r\n,'
@@ -501,7 +478,7 @@ ROW_DONE, ROW_FULL, ROW_FALLBACK = 0, 1, 2
 _MAX_VALUE_BYTES = 24           # '-1.2345678901234567e-308'
 
 
-@_inline
+@inline
 def _shift_right(p2, p1, p0, sh):
     """
     Return ``(f, zero, cmp)`` for ``P = p2:p1:p0`` and ``64 <= sh < 192``.
@@ -549,7 +526,7 @@ def _shift_right(p2, p1, p0, sh):
     return q, zero, cmp
 
 
-@_inline
+@inline
 def _round_digits(f, zero, cmp, div):
     """
     Return ``(f + R) / div`` rounded half to even, ``R`` the remainder of ``_shift_right``.
@@ -569,7 +546,7 @@ def _round_digits(f, zero, cmp, div):
     return q
 
 
-@_inline
+@inline
 def _reads_back(c, scale, e_c, f, hw, exact_check, bits, tables):
     """
     Return ``(decided, yes)``: whether the candidate ``c 10^e_c`` reads back as ``x``.
@@ -590,7 +567,7 @@ def _reads_back(c, scale, e_c, f, hw, exact_check, bits, tables):
     return ok, ok and b == bits
 
 
-@_inline
+@inline
 def _shortest(bits, x, tables, pow10, p10f):
     """
     Return ``(ok, digits, exp)`` with ``digits 10^exp`` Python's ``repr`` of ``x > 0``.
@@ -669,7 +646,7 @@ def _shortest(bits, x, tables, pow10, p10f):
     return True, _round_digits(f, zero, cmp, _ONE), -k
 
 
-@_inline
+@inline
 def _n_digits(v, pow10):
     """Return the number of decimal digits of a uint64 (1 for 0)."""
     n = 1
@@ -678,7 +655,7 @@ def _n_digits(v, pow10):
     return n
 
 
-@_inline
+@inline
 def _put_int(out, pos, v, n):
     """Write the ``n`` decimal digits of a uint64 at ``pos``; return the position after."""
     j = pos + n - 1
@@ -699,7 +676,7 @@ def _put_int(out, pos, v, n):
     return pos + n
 
 
-@_inline
+@inline
 def _put_repr(out, pos, bits, x, tables, pow10, p10f):
     """Write Python's ``repr`` of ``x`` (IEEE ``bits``); return ``(ok, position after)``."""
     neg = (bits >> _U64(63)) != _ZERO
@@ -788,7 +765,7 @@ def _format_rows(k, values, bits, r0, r1, out, tables, pow10, p10f):
     return ROW_DONE, r1, pos
 
 
-format_rows = _compiled(_format_rows)
+format_rows = compiled(_format_rows)
 """The compiled :func:`_format_rows` (the plain function without numba)."""
 
 

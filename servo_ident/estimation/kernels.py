@@ -58,6 +58,7 @@ from typing import Callable, Dict, Optional
 
 import numpy as np
 
+from servo_ident.compiled import compiled, HAVE_NUMBA, inline, intrinsic, ir, numba, types
 from servo_ident.estimation.adf import AWRLS, LAM_FLOOR
 from servo_ident.estimation.base import Estimator
 from servo_ident.estimation.batch import BatchResult
@@ -65,20 +66,6 @@ from servo_ident.estimation.kalman import KalmanRW
 from servo_ident.estimation.ngrad import NormalisedGradient
 from servo_ident.estimation.rls import RLS
 from servo_ident.estimation.wrls import WRLS
-from servo_ident.numba_start import defer_blas_check
-
-try:
-    from llvmlite import ir
-    import numba
-    from numba.core import types
-    from numba.extending import intrinsic
-except ImportError:  # pragma: no cover - numba is a declared dependency
-    numba = None
-
-#: True when the compiled loop is available.
-HAVE_NUMBA = numba is not None
-if HAVE_NUMBA:
-    defer_blas_check()
 
 # Method codes.
 _RLS, _WRLS, _AWRLS, _KALMAN, _NGRAD = range(5)
@@ -107,24 +94,6 @@ _LEAF = 128     # numpy's pairwise-summation block (PW_BLOCKSIZE)
 _STACK = 64     # depth of the explicit recursion stack of _pairwise_sum
 
 
-def _inline(func: Callable) -> Callable:
-    """Return ``func`` inlined into the compiled loop (unchanged without numba)."""
-    return func if numba is None else numba.njit(inline='always')(func)
-
-
-def _compiled(func: Callable) -> Callable:
-    """
-    Return ``func`` compiled with ``numba.njit(cache=True)`` (unchanged without numba).
-
-    ``_nrt=False``: the loop allocates nothing (scratch arrays come from the caller), and
-    without numba's reference counting the array arguments of the inlined helpers cost
-    nothing; with it, the atomic counter updates took longer than the arithmetic.
-    """
-    if numba is None:
-        return func
-    return numba.njit(cache=True, nogil=True, _nrt=False)(func)
-
-
 if numba is not None:
     @intrinsic
     def _fma(typingctx, a, b, c):
@@ -145,7 +114,7 @@ else:  # pragma: no cover - numba is a declared dependency
 
 # ---------------------------------------------------------------------------- reductions
 
-@_inline
+@inline
 def _pairwise_leaf(a, lo, n, stride):
     """Return ``sum(a[lo::stride][:n])``, ``n <= 128``, in numpy's pairwise order."""
     if n < 8:
@@ -220,11 +189,11 @@ def _pairwise_split(a, lo, n, stride, stk, stv):
     return total
 
 
-if numba is not None:       # not inlined: the loop rarely needs it (n_params >= 11)
-    _pairwise_split = numba.njit(nogil=True, _nrt=False)(_pairwise_split)
+# not inlined: the loop rarely needs it (from 11 parameters on)
+_pairwise_split = compiled(_pairwise_split, cache=False)
 
 
-@_inline
+@inline
 def _pairwise_sum(a, lo, n, stride, stk, stv):
     """
     Return ``np.add.reduce`` of ``a[lo::stride][:n]`` bit for bit.
@@ -241,7 +210,7 @@ def _pairwise_sum(a, lo, n, stride, stk, stv):
 
 # ---------------------------------------------------------------------------- BLAS products
 
-@_inline
+@inline
 def _gemv_row(S, r, rows, z, m, order):
     """
     Return row ``r`` of ``S z``, ``S`` the flat ``rows x m`` buffer ``[theta; P]``.
@@ -303,7 +272,7 @@ def _gemv_row(S, r, rows, z, m, order):
     return acc
 
 
-@_inline
+@inline
 def _ddot(x, xo, y, yo, m, order):
     """Return ``x[xo:xo + m] . y[yo:yo + m]`` (``ORDER_OPENBLAS``: ``ddot``, m < 16)."""
     s = 0.0
@@ -316,7 +285,7 @@ def _ddot(x, xo, y, yo, m, order):
     return s
 
 
-@_inline
+@inline
 def _products(S, z, h, n, order):
     """Set ``h = [theta; P] z``, i.e. ``[z' theta; g]`` with ``g = P z``."""
     rows = n + 1
@@ -324,14 +293,14 @@ def _products(S, z, h, n, order):
         h[r] = _gemv_row(S, r, rows, z, n, order)
 
 
-@_inline
+@inline
 def _project(S, z, h, n, order):
     """Set ``h = [z' theta; P z]``; return ``xi = z' g`` with ``g = h[1:]``."""
     _products(S, z, h, n, order)
     return _ddot(z, 0, h, 1, n, order)
 
 
-@_compiled
+@compiled
 def _reduce(a, lo, n, stride, stk, stv):
     """Return :func:`_pairwise_sum` of ``a[lo::stride][:n]`` (compiled, for tests)."""
     return _pairwise_sum(a, lo, n, stride, stk, stv)
@@ -343,7 +312,7 @@ def pairwise_sum(a: np.ndarray, stride: int = 1) -> float:
     return _reduce(a, 0, n, stride, np.zeros((3, _STACK), dtype=np.int64), np.zeros(_STACK))
 
 
-@_compiled
+@compiled
 def blas_products(S, z, h, n, order):
     """Return ``xi`` and set ``h`` as the loop does (for :func:`dot_order`'s comparison)."""
     return _project(S, z, h, n, order)
@@ -351,7 +320,7 @@ def blas_products(S, z, h, n, order):
 
 # ---------------------------------------------------------------------------- steps
 
-@_inline
+@inline
 def _push(z, ring, ist, na, d, need, u, y):
     """Append ``(u, y)`` to the ARX history (``ArxHistory.push``)."""
     n = z.size
@@ -382,7 +351,17 @@ def _push(z, ring, ist, na, d, need, u, y):
         ist[_S_COUNT] += 1
 
 
-@_inline
+@inline
+def _take_if_finite(S, W, size, stk, stv):
+    """Copy ``W[:size]`` to ``S`` when its pairwise sum is finite; return whether it was."""
+    if not math.isfinite(_pairwise_sum(W, 0, size, 1, stk, stv)):
+        return False
+    for m in range(size):
+        S[m] = W[m]
+    return True
+
+
+@inline
 def _commit(S, W, h, n, s, c, lam, q, add_q, stk, stv):
     """
     Form ``theta + s g`` and ``(P - c g g') / lam (+ Q)``, check and commit (``_commit``).
@@ -413,14 +392,10 @@ def _commit(S, W, h, n, s, c, lam, q, add_q, stk, stv):
     if add_q:
         for i in range(n):
             W[n + i * n + i] += q[i]
-    if not math.isfinite(_pairwise_sum(W, 0, size, 1, stk, stv)):
-        return False
-    for m in range(size):
-        S[m] = W[m]
-    return True
+    return _take_if_finite(S, W, size, stk, stv)
 
 
-@_inline
+@inline
 def _adf_factor(xi, opx, nu, eta, rho, book, phi_min):
     """Return ``phi`` of section 4 step 6 clamped to ``[phi_min, 1]`` (``AWRLS._factor``)."""
     if eta <= 1e300:
@@ -440,7 +415,7 @@ def _adf_factor(xi, opx, nu, eta, rho, book, phi_min):
     return phi
 
 
-@_inline
+@inline
 def _awrls_gain(flags, prm, fst, xi, e):
     """
     Return AWRLS's ``(ok, s, c, Lam, nu, phi)`` for the step (``AWRLS._adapt``).
@@ -477,7 +452,7 @@ def _awrls_gain(flags, prm, fst, xi, e):
     return True, e / opx, c, lam_acc, nu, phi
 
 
-@_inline
+@inline
 def _ngrad_step(prm, S, W, z, e, n, order, stk, stv):
     """Apply the normalised-gradient step (``NormalisedGradient._adapt``); return ok."""
     zz = _ddot(z, 0, z, 0, n, order)
@@ -486,14 +461,10 @@ def _ngrad_step(prm, S, W, z, e, n, order, stk, stv):
     f = prm[_P_GAMMA] * e / (prm[_P_BIAS] + zz)
     for j in range(n):
         W[j] = z[j] * f + S[j]
-    if not math.isfinite(_pairwise_sum(W, 0, n, 1, stk, stv)):
-        return False
-    for j in range(n):
-        S[j] = W[j]
-    return True
+    return _take_if_finite(S, W, n, stk, stv)
 
 
-@_inline
+@inline
 def _adapt(method, flags, prm, q, S, W, h, fst, z, y, n, order, stk, stv):
     """
     Run the method's update with ``(z, y)``; return ``(ok, lam, e)`` (``_adapt``).
@@ -541,7 +512,7 @@ def _adapt(method, flags, prm, q, S, W, h, fst, z, y, n, order, stk, stv):
     return True, lam, e
 
 
-@_inline
+@inline
 def _current_lam(method, prm, fst):
     """Return the factor a frozen update reports (``_current_lam``)."""
     if method == _RLS:
@@ -553,7 +524,7 @@ def _current_lam(method, prm, fst):
     return 1.0
 
 
-@_compiled
+@compiled
 def run_kernel(u, y, i0, i1, flags, prm, q, S, z, ring, ist, fst, h, W, stk, stv,
                k_out, theta_out, lam_out, err_out, row):
     """
