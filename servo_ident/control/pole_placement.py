@@ -64,7 +64,7 @@ import math
 from typing import Optional, Sequence
 
 import numpy as np
-from scipy.linalg.lapack import dgesdd
+from scipy.linalg.lapack import dgesdd, dgesv
 
 from servo_ident.control.design import Design, DesignRejected
 from servo_ident.control.model import ArxModel
@@ -172,19 +172,25 @@ def _rows(p: np.ndarray, n: int) -> np.ndarray:
 
 
 def _solve(M: np.ndarray, rhs: np.ndarray, cond_max: float) -> np.ndarray:
-    """Solve the column-scaled square system by SVD; refuse it when ill-conditioned."""
+    """Solve the column-scaled square system; refuse it when ill-conditioned (SVD)."""
     scale = np.sqrt((M * M).sum(axis=0))
     if not scale.min() > 0.0:
         raise DesignRejected(RULE, 'Sylvester matrix has a zero column (B = 0?)')
     Ms = M / scale
-    u, sv, vt, info = dgesdd(Ms)         # numpy.linalg.svd's routine, without its wrapper
+    # LAPACK called directly (the routines behind numpy.linalg.svd and .solve, without their
+    # wrappers): the singular values for the condition number, then LU for the solution
+    # (backward stable; it differs from the SVD solution by ~cond * eps, cond <= cond_max).
+    sv, info = dgesdd(Ms, compute_uv=0)[1::2]
     if info != 0:
-        u, sv, vt = np.linalg.svd(Ms)    # raises LinAlgError
+        sv = np.linalg.svd(Ms, compute_uv=False)     # raises LinAlgError
     cond = sv[0] / sv[-1] if sv[-1] > 0.0 else math.inf
     if not cond <= cond_max:
         raise DesignRejected(RULE, f'Sylvester matrix ill-conditioned (cond {cond:.3g} > '
                                    f'{cond_max:.3g}): A and B nearly share a root')
-    x = (vt.T @ ((u.T @ rhs) / sv)) / scale
+    _, _, xs, info = dgesv(Ms, rhs)
+    if info != 0:
+        raise DesignRejected(RULE, 'Sylvester matrix singular to working precision')
+    x = xs / scale
     if not all(map(math.isfinite, x.tolist())):
         raise DesignRejected(RULE, 'Diophantine solution is not finite')
     return x
@@ -323,4 +329,5 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
         all_poles = np.concatenate([placed, free])
         note = (f'PID structure on na={na}, nb={nb}, d={d}: 4 poles placed, {nf} free at '
                 + ', '.join(f'{v:.4g}' for v in free))
-    return Design(RULE, tuple(q), tuple(r), model.T0, targets, tuple(all_poles), note)
+    return Design(RULE, tuple(q.tolist()), tuple(r.tolist()), model.T0, targets,
+                  tuple(all_poles.tolist()), note)
