@@ -107,6 +107,27 @@ class Design:
         object.__setattr__(self, 'poles', tuple(complex(p) for p in self.poles))
 
     @classmethod
+    def unchecked(cls, rule: str, q: Tuple[float, ...], r: Tuple[float, ...], T0: float,
+                  targets: Mapping, poles: Tuple[complex, ...], note: str = '') -> 'Design':
+        """
+        Return the design of fields a rule has already put in canonical form (no validation).
+
+        The per-cycle constructor: ``q`` and ``r`` are tuples of finite Python floats with
+        ``r[0] == 1.0``, ``T0`` is a float > 0, ``poles`` a tuple of Python complex; the
+        caller guarantees it (the regular constructor checks and converts every field).
+        """
+        design = cls.__new__(cls)
+        set_ = object.__setattr__
+        set_(design, 'rule', rule)
+        set_(design, 'q', q)
+        set_(design, 'r', r)
+        set_(design, 'T0', T0)
+        set_(design, 'targets', _frozen_mapping(targets))
+        set_(design, 'poles', poles)
+        set_(design, 'note', note)
+        return design
+
+    @classmethod
     def from_gains(cls, kp: float, ki: float, kd: float, T0: float, *,
                    rule: str = 'manual', targets=None, poles=(), note: str = '') -> 'Design':
         """Return the PID of the parallel gains ``kp, ki, kd`` (``R~ = 1``)."""

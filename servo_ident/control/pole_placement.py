@@ -329,5 +329,6 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
         all_poles = np.concatenate([placed, free])
         note = (f'PID structure on na={na}, nb={nb}, d={d}: 4 poles placed, {nf} free at '
                 + ', '.join(f'{v:.4g}' for v in free))
-    return Design(RULE, tuple(q.tolist()), tuple(r.tolist()), model.T0, targets,
-                  tuple(all_poles.tolist()), note)
+    # q, r finite (checked in _solve), r monic, T0 validated with the model: skip the checks
+    return Design.unchecked(RULE, tuple(q.tolist()), tuple(r.tolist()), float(model.T0),
+                            targets, tuple(all_poles.tolist()), note)
