@@ -48,7 +48,8 @@ def characteristic_polynomial(model: ArxModel, q: Sequence[float],
     """
     q = np.asarray(q, dtype=float)
     r = np.asarray(r, dtype=float)
-    if q.size > 1 and abs(q.sum()) <= 1e-12 * np.abs(q).sum():
+    qs = q.ravel().tolist()              # a few coefficients: Python sums (same order as numpy)
+    if q.size > 1 and abs(sum(qs)) <= 1e-12 * sum(map(abs, qs)):
         ar = np.convolve(model.a, r)
         bq = np.convolve(model.bd, np.cumsum(q)[:-1])
     else:
@@ -73,7 +74,7 @@ def spectral_radius(model: ArxModel, design: Design) -> float:
     if p[0] == 0.0 or not all(map(math.isfinite, p.tolist())):
         return math.inf
     roots = poly_roots(p)
-    return float(np.max(np.abs(roots))) if roots.size else 0.0
+    return max(map(abs, roots.tolist())) if roots.size else 0.0
 
 
 def jury_stable(poly: Sequence[float], radius: float = 1.0) -> bool:

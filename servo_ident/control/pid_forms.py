@@ -30,6 +30,7 @@ for a polynomial of any degree (:func:`delta_from_q`, :func:`q_from_delta`).
 
 from functools import lru_cache
 import math
+from operator import mul
 from typing import Tuple
 
 import numpy as np
@@ -106,7 +107,7 @@ def delta_list(q, n: int = 0) -> list:
     """
     n = max(n, len(q))
     qq = [float(v) for v in q] + [0.0] * (n - len(q))
-    return [sum(c * v for c, v in zip(row, qq)) for row in _signed_binomial_rows(n)]
+    return [sum(map(mul, row, qq)) for row in _signed_binomial_rows(n)]
 
 
 def delta_from_q(q) -> np.ndarray:
