@@ -25,6 +25,7 @@ polynomial product built from these arrays, which is why the control modules nev
 """
 
 import cmath
+from itertools import accumulate
 import math
 
 import numpy as np
@@ -185,8 +186,13 @@ class ArxModel:
         ``p -> 1``, so it reads as ``T0 / tau`` of the slowest real pole: zero for an exact
         integrator, dimensionless and independent of how the rest of ``A`` is scaled.
         """
-        tilde, rem = self.integrator_split()
-        den = abs(float(tilde.sum()))
+        a = self.a.tolist()
+        if len(a) <= 8:                  # per-cycle path: numpy sums these sequentially too
+            rem = sum(a)
+            den = abs(sum(accumulate(a[:-1])))
+        else:
+            tilde, rem = self.integrator_split()
+            den = abs(float(tilde.sum()))
         if den == 0.0:
             return 0.0 if rem == 0.0 else math.inf
         return abs(rem) / den

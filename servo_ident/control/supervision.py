@@ -366,7 +366,7 @@ class Supervisor:
     def _model_reason(self, m: ArxModel, integrating: bool) -> str:
         c = self.config
         b1 = m.b_at_one
-        scale = float(np.abs(m.b).sum())
+        scale = sum(map(abs, m.b.tolist()))  # a few coefficients: no numpy call overhead
         if not abs(b1) > c.zero_gain_tol * scale or scale == 0.0:
             return f'zero steady-state gain: B(1) = {b1:.3g}'
         if self._sign is not None and math.copysign(1, b1) != self._sign:
