@@ -285,7 +285,7 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
         if p.size > n_place:
             raise ValueError(f'{p.size} poles given, the {structure} structure places '
                              f'{n_place} for na={na}, nb={nb}, d={d}')
-        placed = p
+        placed = p.tolist()
         dpoly = _poly_of_roots(p)
         targets['poles'] = tuple(complex(v) for v in p)
         note = ''
@@ -293,17 +293,16 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
         polys, roots = desired_poles(model, omega=omega, zeta=zeta,
                                      resonance_zeta=resonance_zeta)
         dpoly = polys[0]
-        placed = [roots[0]]
+        placed = roots[0].tolist()
         dropped = 0
         for pp, rr in zip(polys[1:], roots[1:]):
             if dpoly.size - 1 + 2 <= n_place:
                 dpoly = np.convolve(dpoly, pp)
-                placed.append(rr)
+                placed += rr.tolist()
             else:
                 dropped += 1
-        placed = np.concatenate(placed)
         note = f'{dropped} resonance pair(s) did not fit and went to the origin' if dropped else ''
-    placed = np.concatenate([placed, np.zeros(n_place - placed.size)])
+    placed += [0j] * (n_place - len(placed))
 
     ad = np.convolve(model.a, _DIFF)
     bd = np.convolve(model.bd, _SUM) if nyquist_zero else model.bd
@@ -326,9 +325,9 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
         r = _monic(x[:1], 2)
         q = x[1:4]
         free = poly_roots(_monic(x[4:], 0))
-        all_poles = np.concatenate([placed, free])
+        all_poles = placed + free.tolist()
         note = (f'PID structure on na={na}, nb={nb}, d={d}: 4 poles placed, {nf} free at '
                 + ', '.join(f'{v:.4g}' for v in free))
     # q, r finite (checked in _solve), r monic, T0 validated with the model: skip the checks
     return Design.unchecked(RULE, tuple(q.tolist()), tuple(r.tolist()), float(model.T0),
-                            targets, tuple(all_poles.tolist()), note)
+                            targets, tuple(all_poles), note)
