@@ -70,8 +70,7 @@ def poly_roots(p) -> np.ndarray:
         roots = np.array(_small_roots(core.tolist()), dtype=complex)
         return np.concatenate([roots, np.zeros(origin, dtype=complex)]) if origin else roots
     c = _shift(n).copy(order='F')
-    c[0] = core[1:]
-    c[0] /= -core[0]
+    c[0] = core[1:] / -core[0]
     wr, wi, _, _, info = dgeev(c, compute_vl=0, compute_vr=0)
     if info == 0:
         roots = wr + 1j * wi

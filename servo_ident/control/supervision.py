@@ -55,7 +55,7 @@ from servo_ident.control.closed_loop import spectral_radius
 from servo_ident.control.design import Design, DesignRejected
 from servo_ident.control.model import ArxModel
 from servo_ident.control.pid_forms import delta_list
-from servo_ident.control.tuning import check_targets, DEFAULT_RULE, design
+from servo_ident.control.tuning import check_targets, DEFAULT_RULE, RULES
 from servo_ident.estimation.base import check_float
 from servo_ident.estimation.regressor import ArxStructure
 
@@ -449,7 +449,7 @@ class Supervisor:
             if self._sign is None:
                 self._sign = int(math.copysign(1, model.b_at_one))
         try:
-            candidate = design(c.rule, model, **c.targets)
+            candidate = RULES[c.rule](model, **c.targets)   # rule, targets checked in config
         except DesignRejected as exc:
             return self._hold(f'rejected: {exc}', model, integrating=integrating)
         cand_radius = spectral_radius(model, candidate)
