@@ -33,9 +33,6 @@ from servo_ident.control.design import Design
 from servo_ident.control.model import ArxModel
 from servo_ident.control.polynomials import poly_add, poly_roots
 
-_DIFF = np.array([1.0, -1.0])
-
-
 def characteristic_polynomial(model: ArxModel, q: Sequence[float],
                               r: Sequence[float] = (1.0,)) -> np.ndarray:
     """
@@ -53,7 +50,8 @@ def characteristic_polynomial(model: ArxModel, q: Sequence[float],
         ar = np.convolve(model.a, r)
         bq = np.convolve(model.bd, np.cumsum(q)[:-1])
     else:
-        ar = np.convolve(np.convolve(model.a, _DIFF), r)
+        ar = (model.a_delta if r.size == 1 and r[0] == 1.0
+              else np.convolve(model.a_delta, r))
         bq = np.convolve(model.bd, q)
     return poly_add(ar, bq)
 

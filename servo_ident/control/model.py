@@ -34,6 +34,8 @@ from servo_ident.control.polynomials import poly_roots
 from servo_ident.estimation.base import check_float
 from servo_ident.estimation.regressor import ArxStructure
 
+_DIFF = np.array([1.0, -1.0])
+
 
 class ArxModel:
     """
@@ -67,7 +69,7 @@ class ArxModel:
 
     """
 
-    __slots__ = ('structure', 'T0', 'theta', 'a', 'b', 'bd', '_poles', '_zeros')
+    __slots__ = ('structure', 'T0', 'theta', 'a', 'b', 'bd', '_poles', '_zeros', '_a_delta')
 
     def __init__(self, theta, na: int, nb: int, d: int = 0, T0: float = 1e-3) -> None:
         self._build(ArxStructure(na=na, nb=nb, d=d), check_float('T0', T0, low=0.0), theta)
@@ -110,6 +112,7 @@ class ArxModel:
         set_(self, 'bd', bd)
         set_(self, '_poles', None)
         set_(self, '_zeros', None)
+        set_(self, '_a_delta', None)
 
     def __setattr__(self, name, value):
         raise AttributeError(f'ArxModel is immutable (cannot set {name!r})')
@@ -140,6 +143,15 @@ class ArxModel:
         if self._poles is None:
             object.__setattr__(self, '_poles', poly_roots(self.a))
         return self._poles
+
+    @property
+    def a_delta(self) -> np.ndarray:
+        """Return ``A(z^-1) (1 - z^-1)`` (read-only, computed once): every design's loop has it."""
+        if self._a_delta is None:
+            ad = np.convolve(self.a, _DIFF)
+            ad.setflags(write=False)
+            object.__setattr__(self, '_a_delta', ad)
+        return self._a_delta
 
     @property
     def zeros(self) -> np.ndarray:

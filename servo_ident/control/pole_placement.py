@@ -79,7 +79,6 @@ DEFAULT_RESONANCE_ZETA = 0.2
 DEFAULT_COND_MAX = 1e8
 DEFAULT_COMMON_FACTOR_TOL = 1e-3
 
-_DIFF = np.array([1.0, -1.0])
 _SUM = np.array([1.0, 1.0])
 
 
@@ -304,7 +303,7 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
         note = f'{dropped} resonance pair(s) did not fit and went to the origin' if dropped else ''
     placed += [0j] * (n_place - len(placed))
 
-    ad = np.convolve(model.a, _DIFF)
+    ad = model.a_delta
     bd = np.convolve(model.bd, _SUM) if nyquist_zero else model.bd
     rhs = _rows(dpoly, n) - _rows(ad, n)
     if n_place == n:                     # exact: R~ of degree nb + d - 1, Q of degree na
