@@ -162,6 +162,29 @@ def _sylvester(blocks, n: int) -> np.ndarray:
     return M[1:]
 
 
+@lru_cache(maxsize=32)
+def _exact_pattern(na1: int, nb1: int, nr: int, nq: int, n: int):
+    """
+    Return ``(dest, src)``: where :func:`_sylvester` puts which coefficient, by structure.
+
+    For the exact design's columns ``z^-j A (1 - z^-1)``, ``j = 1..nr``, then ``z^-i B_d``,
+    ``i = 0..nq`` (``na1``, ``nb1`` coefficients): ``M.flat[dest] = concat(ad, bd)[src]``
+    builds the same matrix with two indexing calls instead of one slice per column.
+    """
+    cols = [(0, na1, j) for j in range(1, nr + 1)] + [(na1, nb1, i) for i in range(nq + 1)]
+    dest, src = [], []
+    for col, (offset, size, shift) in enumerate(cols):
+        for k in range(size):
+            row = shift + k - 1          # row 0 of the full matrix (z^0) is left out
+            if 0 <= row < n:
+                dest.append(row * len(cols) + col)
+                src.append(offset + k)
+    dest, src = np.array(dest, dtype=np.intp), np.array(src, dtype=np.intp)
+    dest.setflags(write=False)
+    src.setflags(write=False)
+    return dest, src, len(cols)
+
+
 def _rows(p: np.ndarray, n: int) -> np.ndarray:
     """Return coefficients 1..n of ``p`` (zero-padded)."""
     out = np.zeros(n)
@@ -308,8 +331,10 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
     rhs = _rows(dpoly, n) - _rows(ad, n)
     if n_place == n:                     # exact: R~ of degree nb + d - 1, Q of degree na
         nr, nq = nr_min, nq_min
-        blocks = [(ad, j, 1) for j in range(1, nr + 1)] + [(bd, i, 1) for i in range(nq + 1)]
-        x = _solve(_sylvester(blocks, n), rhs, cond_max)
+        dest, src, ncols = _exact_pattern(ad.size, bd.size, nr, nq, n)
+        M = np.zeros((n, ncols))
+        M.flat[dest] = np.concatenate((ad, bd))[src]
+        x = _solve(M, rhs, cond_max)
         pid = structure == 'pid'
         r = _monic(x[:nr], 2 if pid else 0)
         q = np.convolve(x[nr:], _SUM) if nyquist_zero else x[nr:]
