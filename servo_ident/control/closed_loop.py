@@ -45,7 +45,7 @@ def characteristic_polynomial(model: ArxModel, q: Sequence[float],
     """
     q = np.asarray(q, dtype=float)
     r = np.asarray(r, dtype=float)
-    qs = q.ravel().tolist()              # a few coefficients: Python sums (same order as numpy)
+    qs = q.ravel().tolist()              # a few coefficients: Python sums (numpy: rounding only)
     if q.size > 1 and abs(sum(qs)) <= 1e-12 * sum(map(abs, qs)):
         ar = np.convolve(model.a, r)
         bq = np.convolve(model.bd, np.cumsum(q)[:-1])
