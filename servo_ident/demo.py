@@ -109,6 +109,8 @@ BASELINE_MODELS = ('mean', 'last')
 NODE_NAMES = ('plant', 'identifier', 'miac', 'demo_recorder')
 READER_DEPTH = 10000
 STALL_SECONDS = 60.0
+CHANGE_RESEND_SECONDS = 2.0
+"""Wall seconds before the plant-change request of a --processes run is sent again."""
 
 
 class DemoError(Exception):
@@ -520,6 +522,7 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
         client = AsyncParameterClient(node, 'plant')
         bar = _Progress(int(round(duration / 1e-3)), label, progress)
         future = None
+        sent = 0.0
         started = time.monotonic()
         last_n, last_wall = 0, started
         while recorder.time < duration - 1e-9:
@@ -530,8 +533,14 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
                                     f'{proc.returncode}'
                                     + (f' (see {log_dir / _log_name(label, name)})'
                                        if log_dir else ''))
-            if change and future is None and recorder.time >= change_time:
+            if change and recorder.time >= change_time and (
+                    future is None and client.services_are_ready()
+                    or future is not None and not future.done()
+                    and time.monotonic() - sent > CHANGE_RESEND_SECONDS):
+                # (re)send only to a discovered service: a request sent before the plant's
+                # parameter service is matched is lost, and the change is idempotent
                 future = client.set_parameters(_parameters(change))
+                sent = time.monotonic()
             n = len(recorder.rows)
             if n != last_n:
                 last_n, last_wall = n, time.monotonic()
