@@ -272,6 +272,8 @@ class Recorder:
         k = np.array(self.theta_k, dtype=int)
         m = int(np.count_nonzero(k <= n))
         m_all = min(m, len(self.lam), len(self.error))
+        if m_all == 0:
+            raise DemoError(f'{label}: no identified model was recorded')
         theta = np.array(self.theta[:m_all], dtype=float).reshape(m_all, -1)
         labels = self.theta_labels or [f'theta{i + 1}' for i in range(theta.shape[1])]
         wall = self.last_wall - self.first_wall if len(state) > 1 else math.nan
@@ -503,13 +505,17 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
                 env=env, stdout=out, stderr=subprocess.STDOUT)
 
         # identifier and MIAC first; the plant (which starts the lockstep loop as soon as it
-        # sees them) only once this recorder has discovered their outputs, so that it
-        # records from the first sample
+        # sees them) only once this recorder has discovered their outputs and heard their
+        # first /diagnostics (both send one a wall second while idle): seeing a publisher
+        # does not mean it has matched this reader yet, and a reader matched late misses
+        # the first samples (or, in a short run, all of them)
         start('identifier')
         start('miac')
         end = time.monotonic() + STALL_SECONDS
         while not (node.count_publishers('/servo/miac/state') > 0
-                   and node.count_publishers('/servo/ident/theta') > 0):
+                   and node.count_publishers('/servo/ident/theta') > 0
+                   and 'identifier: estimator' in recorder.statuses
+                   and 'miac: controller' in recorder.statuses):
             executor.spin_once(timeout_sec=0.05)
             for name, proc in procs.items():
                 if proc.poll() is not None:
