@@ -33,6 +33,7 @@ from servo_ident.control.design import Design
 from servo_ident.control.model import ArxModel
 from servo_ident.control.polynomials import poly_add, poly_roots
 
+
 def characteristic_polynomial(model: ArxModel, q: Sequence[float],
                               r: Sequence[float] = (1.0,)) -> np.ndarray:
     """
