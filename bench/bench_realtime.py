@@ -54,6 +54,7 @@ from rclpy.context import Context
 from rclpy.logging import LoggingSeverity
 
 from servo_ident import demo
+from servo_ident.nodes import common
 from servo_ident.nodes.identifier import Identifier
 from servo_ident.nodes.miac import Miac
 from servo_ident.nodes.plant import Plant
@@ -222,11 +223,7 @@ def run(layout: str, rate: float, seconds: float, domain: int, log_dir: str,
         for node in nodes:
             executor.remove_node(node)
         executor.shutdown()
-        for node in nodes:
-            close = getattr(node, 'close', None)
-            if callable(close):
-                close()
-            node.destroy_node()
+        common.destroy(*nodes)
         context.try_shutdown()
 
 

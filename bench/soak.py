@@ -38,6 +38,7 @@ from rclpy.context import Context
 from rclpy.logging import LoggingSeverity
 
 from servo_ident import demo
+from servo_ident.nodes import common
 from servo_ident.nodes.identifier import Identifier
 from servo_ident.nodes.miac import Miac
 from servo_ident.nodes.plant import Plant
@@ -112,11 +113,7 @@ def soak(samples: int, every: int, domain_id: int, log=print) -> dict:
         for node in nodes:
             executor.remove_node(node)
         executor.shutdown()
-        for node in nodes:
-            close = getattr(node, 'close', None)
-            if callable(close):
-                close()
-            node.destroy_node()
+        common.destroy(*nodes)
         context.try_shutdown()
 
 

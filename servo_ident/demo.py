@@ -430,11 +430,8 @@ def _teardown(nodes, executor, own: bool) -> None:
     else:
         for _ in range(50):
             executor.spin_once(timeout_sec=0.0)
-    for node in nodes:
-        close = getattr(node, 'close', None)
-        if callable(close):
-            close()
-        node.destroy_node()
+    from servo_ident.nodes import common
+    common.destroy(*nodes)
 
 
 def _format_value(v: Any) -> str:

@@ -29,6 +29,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from servo_ident.nodes import common
 
 _domains = itertools.count((os.getpid() * 7) % 100 + 1)
 
@@ -81,11 +82,7 @@ class RosHarness:
     def close(self) -> None:
         """Shut the executor, then every node, then the context down."""
         self.executor.shutdown()
-        for node in reversed(self.nodes):
-            close = getattr(node, 'close', None)
-            if callable(close):
-                close()
-            node.destroy_node()
+        common.destroy(*reversed(self.nodes))
         self.nodes.clear()
         self.context.try_shutdown()
 

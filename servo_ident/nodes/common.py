@@ -235,10 +235,7 @@ def run(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None,
         return 0
     finally:
         if node is not None:
-            close = getattr(node, 'close', None)
-            if callable(close):
-                close()
-            node.destroy_node()
+            destroy(node)
         if rclpy.ok():
             rclpy.shutdown()
 
@@ -314,6 +311,15 @@ def main_with_executor_option(node_class: Callable[..., Node], description: str,
         print(f'{prog}: error: {one_line(exc)}', file=sys.stderr)
         return 2
     return run(node_class, argv, executor_factory=executor_factory(opts.executor))
+
+
+def destroy(*nodes: Node) -> None:
+    """Destroy ``nodes`` in order, after their ``close()`` (state saved, bags closed)."""
+    for node in nodes:
+        close = getattr(node, 'close', None)
+        if callable(close):
+            close()
+        node.destroy_node()
 
 
 def one_line(exc: BaseException) -> str:
