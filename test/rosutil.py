@@ -22,8 +22,10 @@ on the machine (style.md). Teardown order: executor, nodes, context.
 
 import itertools
 import os
+import subprocess
+import sys
 import time
-from typing import Callable, List, Optional
+from typing import Callable, List, Optional, Sequence
 
 import rclpy
 from rclpy.context import Context
@@ -91,3 +93,25 @@ class RosHarness:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def start_with_params_file(node: str, yaml_text: str, tmp_path) -> subprocess.CompletedProcess:
+    """Run ``python -m servo_ident.nodes.<node> --ros-args --params-file`` on ``yaml_text``."""
+    path = tmp_path / 'params.yaml'
+    path.write_text(yaml_text)
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='OFF')
+    return subprocess.run([sys.executable, '-m', f'servo_ident.nodes.{node}', '--ros-args',
+                           '--params-file', str(path)], capture_output=True, text=True,
+                          timeout=60, env=env, cwd=str(tmp_path))
+
+
+def assert_one_line_error(proc: subprocess.CompletedProcess, prog: str,
+                          words: Sequence[str]) -> None:
+    """Assert exit 2 and one ``<prog>: error: ...`` line holding ``words``, no traceback."""
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith(f'{prog}: error: '), proc.stderr
+    for word in words:
+        assert word in lines[0], proc.stderr
+    assert 'Traceback' not in proc.stderr + proc.stdout

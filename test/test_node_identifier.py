@@ -35,6 +35,7 @@ from numpy.testing import assert_array_equal
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosutil import assert_one_line_error, start_with_params_file
 from scipy.signal import lfilter
 from sensor_msgs.msg import JointState
 
@@ -542,19 +543,9 @@ def test_order_bank_publishes_order_3_for_an_arx3_system(ros):
     ('method: lms', ['method must be one of']),
 ])
 def test_invalid_yaml_is_one_line_and_a_non_zero_exit(tmp_path, yaml_text, words):
-    bad = tmp_path / 'bad.yaml'
-    bad.write_text('identifier:\n  ros__parameters:\n    ' + yaml_text + '\n')
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='OFF')
-    proc = subprocess.run([sys.executable, '-m', 'servo_ident.nodes.identifier', '--ros-args',
-                           '--params-file', str(bad)], capture_output=True, text=True,
-                          timeout=60, env=env, cwd=str(tmp_path))
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1, proc.stderr
-    assert lines[0].startswith('identifier: error: ')
-    for word in words:
-        assert word in lines[0]
-    assert 'Traceback' not in proc.stderr + proc.stdout
+    proc = start_with_params_file(
+        'identifier', 'identifier:\n  ros__parameters:\n    ' + yaml_text + '\n', tmp_path)
+    assert_one_line_error(proc, 'identifier', words)
 
 
 def test_sigint_saves_the_state_and_exits_zero(tmp_path):

@@ -23,14 +23,13 @@ python-control's closed loop of the identified model and the pure signal generat
 
 import math
 from pathlib import Path
-import subprocess
-import sys
 
 import control
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
+from rosutil import assert_one_line_error, start_with_params_file
 from sensor_msgs.msg import JointState
 
 from servo_ident.nodes import common
@@ -338,12 +337,5 @@ def test_open_loop_sends_the_excitation_to_the_valve(ros):
     ('miac:\n  ros__parameters:\n    radius: [1, 2\n', "Couldn't parse params file"),
 ])
 def test_bad_start_up_yaml_is_one_line_and_a_non_zero_exit(tmp_path, text, words):
-    path = tmp_path / 'bad.yaml'
-    path.write_text(text)
-    proc = subprocess.run([sys.executable, '-m', 'servo_ident.nodes.miac', '--ros-args',
-                           '--params-file', str(path)], capture_output=True, text=True,
-                          timeout=60, cwd=str(ROOT))
-    assert proc.returncode == 2
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith('miac: error: ') and words in lines[0], \
-        proc.stderr
+    proc = start_with_params_file('miac', text, tmp_path)
+    assert_one_line_error(proc, 'miac', [words])

@@ -20,10 +20,7 @@ One Context per test (the ``ros`` fixture), the shipped YAML plus overrides, a p
 that plays the controller, bounded spinning.
 """
 
-import os
 from pathlib import Path
-import subprocess
-import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -32,6 +29,7 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
+from rosutil import assert_one_line_error, start_with_params_file
 from sensor_msgs.msg import FluidPressure, JointState
 
 from servo_ident.nodes import common
@@ -322,16 +320,6 @@ def test_every_parameter_is_described_with_a_range_and_in_the_yaml(ros):
     ('mode: fast', ['mode must be one of']),
 ])
 def test_invalid_yaml_is_one_line_and_a_non_zero_exit(tmp_path, yaml_text, words):
-    bad = tmp_path / 'bad.yaml'
-    bad.write_text('plant:\n  ros__parameters:\n    ' + yaml_text + '\n')
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='OFF')
-    proc = subprocess.run([sys.executable, '-m', 'servo_ident.nodes.plant', '--ros-args',
-                           '--params-file', str(bad)], capture_output=True, text=True,
-                          timeout=60, env=env, cwd=str(tmp_path))
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1, proc.stderr
-    assert lines[0].startswith('plant: error: ')
-    for word in words:
-        assert word in lines[0]
-    assert 'Traceback' not in proc.stderr + proc.stdout
+    proc = start_with_params_file(
+        'plant', 'plant:\n  ros__parameters:\n    ' + yaml_text + '\n', tmp_path)
+    assert_one_line_error(proc, 'plant', words)
