@@ -337,10 +337,13 @@ class Plant(Node):
             self._step(self._held_command())
 
     def _step(self, command: float) -> None:
-        """Run one sample: publish its readings and applied command, integrate."""
-        meas = self._stand.step(command)
+        """Run one sample: publish its readings, integrate, publish the applied command."""
+        meas = self._stand.measure()
         stamp = common.ns_to_stamp(self._t0_ns + meas.k * self._ts_ns)
+        # the readings go out before the integration: they are the sample instant's, and
+        # the controller's time to answer starts now
         self._publish_readings(meas, stamp)
+        meas = self._stand.step(command)
         self._applied_msg.header.stamp = stamp
         self._applied_msg.position[0] = meas.applied_command
         self._pub_applied.publish(self._applied_msg)
