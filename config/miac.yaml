@@ -69,6 +69,7 @@ miac:
     integrating: expected       # expected | refused | any: the cylinder is an integrator
     integrating_tol: 0.01       # tolerance of the integrating test |A(1)/A~(1)|
     theta_timeout: 0.1          # [s sample time] no theta this long: hold the last good gains
+    overrun_skip: true          # realtime: skip the redesign of a queued (late) sample
     health_timeout: 2.0         # [s sample time] no identifier status this long: hold
     # --- outputs -----------------------------------------------------------------------------
     publish_state: true         # /servo/miac/state every cycle (the demo records it)

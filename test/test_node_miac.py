@@ -225,6 +225,11 @@ def test_adaptive_gains_place_the_closed_loop_poles_of_the_identified_model(ros)
     wanted = np.exp(T0 * 2 * math.pi * 5.0 * (-0.9 + 1j * math.sqrt(1 - 0.81)))
     assert np.min(np.abs(poles - wanted)) < 1e-6
     assert np.max(np.abs(poles)) < 0.999
+    # the command of this cycle went out with the safe gains; the new design runs from the
+    # next cycle (the redesign comes after the command)
+    assert probe.gains[-1] == pytest.approx([10.0, 0.0, 0.0])
+    probe.cycle(0.1, theta)
+    assert probe.node.design.gains == pytest.approx(d.gains)
     assert probe.gains[-1] == pytest.approx(list(d.gains))
     status = probe.status()
     assert status['source'] == 'adapted' and status['last_decision'] == 'accepted'
@@ -279,6 +284,34 @@ def test_silent_identifier_holds_the_last_good_gains(ros):
     assert 'identifier silent' in probe.node.last_reason
     status = probe.status()
     assert status['source'] == 'held' and 'identifier silent' in status['_message']
+
+
+@pytest.mark.parametrize('skip', [True, False])
+def test_a_queued_joint_state_gets_its_command_but_no_redesign(ros, skip):
+    probe = Probe(ros, trust_cycles=1, max_rel_change=0.0, overrun_skip=skip,
+                  theta_timeout=10.0, health_timeout=10.0)
+    probe.theta(cylinder_theta())
+    probe.health()
+    node = probe.node
+
+    def joint(stamp_ns):
+        msg = JointState(name=['piston'], position=[0.1], velocity=[0.0], effort=[0.0])
+        msg.header.stamp = common.ns_to_stamp(stamp_ns)
+        probe.pub_joint.publish(msg)
+    # two samples 1 s apart by stamp, handled back to back: the second one was queued
+    joint(0)
+    joint(1_000_000_000)
+    assert ros.spin_until(lambda: len(probe.commands) == 2, 5.0)
+    assert node.n_cycles == 2
+    assert node.n_retune_skipped == (1 if skip else 0)
+    assert node.n_accepted == (1 if skip else 2)
+    # a sample that comes fresh (later than half its stamp spacing) is redesigned again
+    ros.spin_for(0.05)
+    joint(1_001_000_000)
+    assert ros.spin_until(lambda: len(probe.commands) == 3, 5.0)
+    assert node.n_retune_skipped == (1 if skip else 0)
+    assert node.n_accepted == (2 if skip else 3)
+    assert int(probe.status()['retunes_skipped_overrun']) == node.n_retune_skipped
 
 
 def test_rule_and_gains_change_at_run_time_and_invalid_values_are_refused(ros):

@@ -18,11 +18,13 @@ The ``miac`` node: model identification adaptive control of the piston position 
     ros2 run servo_ident miac --ros-args --params-file config/miac.yaml
 
 The paper's Fig. 1 loop: every control cycle (one ``/servo/joint_states`` sample; in
-lockstep the plant waits for this node's command) the newest identified model goes through
+lockstep the plant waits for this node's command) the running controller takes one step of
+the velocity-form executor :class:`~servo_ident.control.pid.IncrementalPid` and the command
+goes out; then the newest identified model goes through
 :class:`~servo_ident.control.supervision.Supervisor` (health, model checks, the tuning rule,
-the closed-loop pole guard, the rate limit), the controller it returns runs one step of the
-velocity-form executor :class:`~servo_ident.control.pid.IncrementalPid`, and the command
-goes out. The cost of that path (retune + guard + PID) is measured every cycle.
+the closed-loop pole guard, the rate limit) and the controller it returns runs from the next
+cycle. The redesign thus stays off the sample-to-command latency; the gains are one cycle
+behind the model. The cost of the cycle (PID + retune + guard) is measured every cycle.
 
 Subscribes:
 
@@ -221,6 +223,10 @@ SPECS = (
          0.0, 1.0),
     Spec('theta_timeout', 0.1, 'Sample time without a new theta after which the model is '
          'stale: the last good gains are held.', 1e-3, 3600.0),
+    Spec('overrun_skip', True, 'Wall-clock time only (use_sim_time false): skip the redesign '
+         'of a cycle whose joint state was queued (it came less than half its stamp '
+         'spacing after the previous one); its command still goes out, with the running '
+         'gains. A backlog after a stall then drains at the cost of the PID alone.'),
     Spec('health_timeout', 2.0, "Sample time without the identifier's status after which "
          'the health is stale: the last good gains are held.', 1e-3, 3600.0),
     # -- outputs ------------------------------------------------------------------------
@@ -400,6 +406,7 @@ class Miac(Node):
         self.n_accepted = 0
         self.n_rejected = 0
         self.n_saturated = 0
+        self.n_retune_skipped = 0     # redesigns skipped on an overrun (overrun_skip)
         self.n_outside_radius = 0     # cycles whose running gains this cycle's model puts
         #                               outside the radius (safe or held gains on a poor model)
         self.n_unstable_applied = 0   # gains applied although predicted unstable (must stay 0)
@@ -410,6 +417,7 @@ class Miac(Node):
         self.last_rejection_time = math.nan
 
         self._y_sel = [cfg['y_joint'], 0]
+        self._last_arrival = (0, 0)   # (monotonic ns, stamp ns) of the previous joint state
         self._t_first: Optional[int] = None
         self._t_now = 0.0
         self._theta: Optional[np.ndarray] = None
@@ -669,6 +677,7 @@ class Miac(Node):
     # -- the control cycle --------------------------------------------------------------
 
     def _on_joint(self, msg: JointState) -> None:
+        arrival = time.monotonic_ns()
         y = self._position(msg)
         if y is None:
             self.n_joint_malformed += 1
@@ -685,23 +694,33 @@ class Miac(Node):
         r = self._reference.reference(t)
         w = self._reference.dither(t)
 
+        # the command first, with the gains designed last cycle, then the redesign for the
+        # next one: the retune stays off the sample-to-command latency (Astrom & Wittenmark,
+        # Computer-Controlled Systems, sec. 9.3: compute the output as soon as possible
+        # after the sample, update the controller after it is out)
         start = time.perf_counter_ns()
-        if cfg['tuning'] == 'adaptive':
-            self._retune(t)
-        else:
-            self._monitor(t)
         if cfg['mode'] == 'closed_loop':
             u = self._pid.step(r, y)
         else:
             u = r
-        cost = (time.perf_counter_ns() - start) * 1e-3
-
         low, high = cfg['u_min'], cfg['u_max']
         command = u + w
         command = low if command < low else high if command > high else command
         saturated = command <= low or command >= high
         self._command_msg.data = command
+        cost = time.perf_counter_ns() - start
         self._pub_command.publish(self._command_msg)
+        kp, ki, kd = self._design.gains   # the gains this command used
+        radius, source = self._radius, self._source
+
+        start = time.perf_counter_ns()
+        if self._overrun(arrival, stamp) and cfg['overrun_skip']:
+            self.n_retune_skipped += 1
+        elif cfg['tuning'] == 'adaptive':
+            self._retune(t)
+        else:
+            self._monitor(t)
+        cost = (cost + time.perf_counter_ns() - start) * 1e-3
 
         k = self.n_cycles
         self._costs[k % self._costs.size] = cost
@@ -712,14 +731,13 @@ class Miac(Node):
             self.n_saturated += 1
         self._reference_msg.data = r
         self._pub_reference.publish(self._reference_msg)
-        kp, ki, kd = self._design.gains
         self._gains_msg.data = array.array('d', (kp, ki, kd))
         self._pub_gains.publish(self._gains_msg)
         if cfg['publish_state']:
             st = self._state
             st[0], st[1], st[2], st[3], st[4], st[5] = t, r, y, r - y, command, w
-            st[6], st[7], st[8], st[9] = kp, ki, kd, self._radius
-            st[10], st[11], st[12] = SOURCES[self._source], float(saturated), cost
+            st[6], st[7], st[8], st[9] = kp, ki, kd, radius
+            st[10], st[11], st[12] = SOURCES[source], float(saturated), cost
             self._state_msg.data = st
             self._pub_state.publish(self._state_msg)
 
@@ -728,6 +746,22 @@ class Miac(Node):
             self._next_diag = t + cfg['diagnostics_period']
             if next_diag is not None:
                 self._publish_diagnostics(msg.header.stamp)
+
+    def _overrun(self, arrival: int, stamp: int) -> bool:
+        """
+        Return True when this joint state was queued behind the previous cycles.
+
+        A sample handled less than half its stamp spacing after the previous one was
+        produced before that one's cycle ended: a backlog is draining and newer samples are
+        due. Only arrival spacings are compared, so neither a clock offset to the plant nor
+        a source slower than real time counts. With simulated time (lockstep) the plant
+        waits for every command and answers fast: never an overrun.
+        """
+        last_arrival, last_stamp = self._last_arrival
+        self._last_arrival = (arrival, stamp)
+        if self.get_clock().ros_time_is_active:
+            return False
+        return 2 * (arrival - last_arrival) < stamp - last_stamp
 
     def _retune(self, t: float) -> None:
         """Run the supervisor on the newest model (or hold when it or the health is stale)."""
@@ -826,6 +860,7 @@ class Miac(Node):
             'accepted_cycles': self.n_accepted, 'rejected_cycles': self.n_rejected,
             'cycles': self.n_cycles, 'time': self._t_now,
             'saturated_cycles': self.n_saturated,
+            'retunes_skipped_overrun': self.n_retune_skipped,
             'theta_received': self.n_theta, 'theta_nonfinite': self.n_theta_nonfinite,
             'theta_malformed': self.n_theta_malformed,
             'joint_nonfinite': self.n_joint_nonfinite,
