@@ -24,7 +24,10 @@ EventsExecutor, timed by :class:`TimedPlant`: the perf_counter instant just befo
 state is published and the instant each command arrives. Layouts:
 
 - ``processes``: identifier and MIAC as two processes over DDS (a fresh domain, LOCALHOST);
-- ``one``: all three nodes in this process, on the one executor.
+- ``one``: all three nodes in this process, on the one executor;
+- ``echo`` / ``echo_one``: the floor. :class:`Echo` (a node that answers each joint state at
+  once with a P law: same topics, types, QoS and executor, no other work) in the MIAC's
+  place, as a process / in this process: what is left is DDS and rclpy.
 
 Command i answers sample k(i): the latest sample it can answer such that k(i) - i never
 decreases (the n-th command answers the n-th joint state the MIAC saw; a dropped joint
@@ -33,11 +36,12 @@ state shifts the rest by one), which is exact without drops and a lower bound wi
 Reported: command latency (publish -> command received) p50 / p99 / max [us], the fraction
 of samples whose command arrived after the next sample was due (``late``: latency > T_s;
 the plant's own count of samples without a fresh command is ``plant_late``), the loop
-rate achieved (samples / wall s) and samples skipped to catch up
-(``resync``). ``--profile S`` runs the one-process layout at the first rate under cProfile
-for S seconds and prints the top functions by own time; ``--costs S`` times each node
-callback there instead (perf_counter), which distorts far less. ``--figure`` draws the latency
-distributions (CCDF) per layout and rate.
+rate achieved (samples / wall s), samples skipped to catch up (``resync``) and the CPU
+time per sample of each process (all threads: this one with the plant, then the
+identifier and the MIAC, or the echo), from /proc. ``--profile S`` runs the one-process
+layout at the first rate under cProfile for S seconds and prints the top functions by own
+time; ``--costs S`` times each node callback there instead (perf_counter), which distorts
+far less. ``--figure`` draws the latency distributions (CCDF) per layout and rate.
 """
 
 import argparse
@@ -52,12 +56,15 @@ import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.logging import LoggingSeverity
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
 
 from servo_ident import demo
 from servo_ident.nodes import common
 from servo_ident.nodes.identifier import Identifier
 from servo_ident.nodes.miac import Miac
 from servo_ident.nodes.plant import Plant
+from std_msgs.msg import Float64
 import yaml
 
 PARAMS = str(demo.DEFAULT_PARAMS)
@@ -83,9 +90,10 @@ class TimedPlant(Plant):
 
 #: Callbacks timed by ``--costs`` (perf_counter around each call; cProfile's own overhead
 #: is larger than most of them), by node class.
-TIMED = {Identifier: ('_on_u', '_on_y', '_on_pair'),
-         Miac: ('_on_joint', '_retune', '_on_theta', '_on_error', '_on_diagnostics'),
-         TimedPlant: ('_on_tick', '_step')}
+TIMED = {Identifier: ('_on_u', '_on_y', '_on_pair', '_publish_diagnostics'),
+         Miac: ('_on_joint', '_retune', '_on_theta', '_on_error', '_on_diagnostics',
+                '_publish_diagnostics'),
+         TimedPlant: ('_on_tick', '_step', '_publish_diagnostics')}
 
 
 def time_callbacks() -> dict:
@@ -117,15 +125,47 @@ def overrides(sample_time: float, node: str = '') -> dict:
     return {'sample_time': sample_time, 'use_sim_time': False, **extra}
 
 
-def start_processes(domain: int, sample_time: float, log_dir: str) -> list:
-    """Start the identifier and the MIAC as processes on ``domain``."""
+class Echo(Node):
+    """
+    The floor of the loop: answer every joint state at once with a P law, no other work.
+
+    The same message types, topics and QoS as the MIAC, on the same executor: what is left of
+    the latency with this node in the MIAC's place is DDS and rclpy.
+    """
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('echo', **kwargs)
+        self._msg = Float64()
+        self._pub = self.create_publisher(Float64, '/servo/command', common.SAMPLE_QOS)
+        self.create_subscription(JointState, '/servo/joint_states', self._on_joint,
+                                 common.SAMPLE_QOS)
+
+    def _on_joint(self, msg: JointState) -> None:
+        self._msg.data = max(-1.0, min(1.0, -10.0 * msg.position[0]))
+        self._pub.publish(self._msg)
+
+
+def echo_main() -> int:
+    """Run :class:`Echo` as a process (``--echo-node``) until SIGINT."""
+    return common.run(Echo, sys.argv[:1], executor_factory=common.executor_factory('events'))
+
+
+#: Layouts: the nodes in their own processes (``processes``, ``echo``) or in this one.
+PROCESS_NODES = {'processes': ('identifier', 'miac'), 'echo': ('echo',)}
+
+
+def start_processes(layout: str, domain: int, sample_time: float, log_dir: str) -> list:
+    """Start the nodes of ``layout`` as processes on ``domain``."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     procs = []
-    for name in ('identifier', 'miac'):
-        args = [sys.executable, '-m', f'servo_ident.nodes.{name}', '--ros-args',
-                '--params-file', PARAMS]
-        for k, v in overrides(sample_time, name).items():
-            args += ['-p', f'{k}:={str(v).lower() if isinstance(v, bool) else v}']
+    for name in PROCESS_NODES[layout]:
+        if name == 'echo':
+            args = [sys.executable, os.path.abspath(__file__), '--echo-node']
+        else:
+            args = [sys.executable, '-m', f'servo_ident.nodes.{name}', '--ros-args',
+                    '--params-file', PARAMS]
+            for k, v in overrides(sample_time, name).items():
+                args += ['-p', f'{k}:={str(v).lower() if isinstance(v, bool) else v}']
         with open(os.path.join(log_dir, f'realtime_{name}.log'), 'w') as log:
             procs.append(subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT))
     return procs
@@ -142,6 +182,13 @@ def stop(procs) -> None:
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait()
+
+
+def cpu_seconds(pid: int) -> float:
+    """Return the CPU time [s] (user + system, every thread) of process ``pid`` so far."""
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def latencies(plant: TimedPlant, since_ns: int):
@@ -166,7 +213,8 @@ def run(layout: str, rate: float, seconds: float, domain: int, log_dir: str,
         profile: bool = False) -> dict:
     """Run one layout at one rate; return its figures."""
     ts = 1.0 / rate
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST' if layout == 'processes' else 'OFF'
+    remote = layout in PROCESS_NODES
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST' if remote else 'OFF'
     context = Context()
     rclpy.init(context=context, domain_id=domain)
     executor = demo._executor(context)
@@ -175,8 +223,10 @@ def run(layout: str, rate: float, seconds: float, domain: int, log_dir: str,
     cli = ['--ros-args', '--params-file', PARAMS]
     nodes, procs = [], []
     try:
-        if layout == 'processes':
-            procs = start_processes(domain, ts, log_dir)
+        if remote:
+            procs = start_processes(layout, domain, ts, log_dir)
+        elif layout == 'echo_one':
+            nodes.append(Echo(context=context))
         else:
             nodes.append(Identifier(context=context, cli_args=cli,
                                     parameter_overrides=demo._parameters(overrides(ts))))
@@ -188,6 +238,7 @@ def run(layout: str, rate: float, seconds: float, domain: int, log_dir: str,
         nodes.append(plant)
         for node in nodes:
             executor.add_node(node)
+        common.freeze_start_up_objects()
         end = time.monotonic() + 60.0
         while not plant.received:
             executor.spin_once(timeout_sec=0.01)
@@ -197,6 +248,8 @@ def run(layout: str, rate: float, seconds: float, domain: int, log_dir: str,
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
         k0, late0, resync0 = plant.stand.k, plant.n_late, plant.n_resync
+        pids = [os.getpid()] + [p.pid for p in procs]
+        cpu0 = [cpu_seconds(pid) for pid in pids]
         since = time.perf_counter_ns()
         profiler = cProfile.Profile() if profile else None
         if profiler:
@@ -206,6 +259,7 @@ def run(layout: str, rate: float, seconds: float, domain: int, log_dir: str,
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
         wall = time.monotonic() - started
+        cpu = [cpu_seconds(pid) - c for pid, c in zip(pids, cpu0)]
         if profiler:
             profiler.disable()
         samples = plant.stand.k - k0
@@ -217,6 +271,7 @@ def run(layout: str, rate: float, seconds: float, domain: int, log_dir: str,
                 'max': float(lat.max()) if lat.size else np.nan,
                 'late': late / max(samples, 1), 'plant_late': (plant.n_late - late0)
                 / max(samples, 1), 'resync': plant.n_resync - resync0, 'lat': lat,
+                'cpu': [1e6 * c / max(samples, 1) for c in cpu],
                 'profile': profiler}
     finally:
         stop(procs)
@@ -228,14 +283,14 @@ def run(layout: str, rate: float, seconds: float, domain: int, log_dir: str,
 
 
 HEADER = (f'{"layout":10s}{"rate Hz":>8s}{"loop Hz":>9s}{"p50 us":>9s}{"p99 us":>9s}'
-          f'{"max us":>10s}{"late %":>9s}{"plant %":>9s}{"resync":>8s}')
+          f'{"max us":>10s}{"late %":>9s}{"plant %":>9s}{"resync":>8s}  CPU us/sample')
 
 
 def line(r: dict) -> str:
     """Return one table row."""
     return (f'{r["layout"]:10s}{r["rate"]:8.0f}{r["loop_rate"]:9.1f}{r["p50"]:9.0f}'
             f'{r["p99"]:9.0f}{r["max"]:10.0f}{100 * r["late"]:9.3f}{100 * r["plant_late"]:9.3f}'
-            f'{r["resync"]:8d}')
+            f'{r["resync"]:8d}  ' + ' + '.join(f'{c:.0f}' for c in r['cpu']))
 
 
 def figure(results, path: str) -> None:
@@ -275,7 +330,10 @@ def main() -> int:
                         help='an extra MIAC parameter (YAML value), e.g. tuning=manual')
     parser.add_argument('--figure', metavar='PNG')
     parser.add_argument('--log-dir', default='/tmp')
+    parser.add_argument('--echo-node', action='store_true', help=argparse.SUPPRESS)
     opts = parser.parse_args()
+    if opts.echo_node:
+        return echo_main()
     rates = [float(r) for r in opts.rates.split(',')]
     for item in opts.miac:
         name, _, value = item.partition('=')
@@ -288,9 +346,10 @@ def main() -> int:
             r = run(layout, rate, opts.seconds, domain, opts.log_dir)
             results.append(r)
             print(line(r), flush=True)
-    ok = [r['rate'] for r in results if r['late'] <= 1e-3 and r['layout'] == 'processes']
-    print(f'highest rate with <= 0.1 % late commands (processes): '
-          f'{max(ok) if ok else "none"} Hz')
+    for layout in opts.layouts.split(','):
+        ok = [r['rate'] for r in results if r['late'] <= 1e-3 and r['layout'] == layout]
+        print(f'highest rate with <= 0.1 % late commands ({layout}): '
+              f'{max(ok) if ok else "none"} Hz')
     if opts.figure:
         figure(results, opts.figure)
         print(f'figure: {opts.figure}')

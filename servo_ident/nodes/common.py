@@ -22,6 +22,7 @@ and delegate every computation to the ROS-free algorithm packages.
 
 import argparse
 from dataclasses import dataclass
+import gc
 import math
 import sys
 from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
@@ -198,6 +199,19 @@ def finite(*xs: float) -> bool:
     return all(math.isfinite(x) for x in xs)
 
 
+def freeze_start_up_objects() -> None:
+    """
+    Move every object alive now out of the garbage collector's reach (``gc.freeze``).
+
+    A full (generation 2) pass walks every tracked object: with rclpy, numpy, numba and a
+    node loaded that is ~8e4 objects and one pass stalled a 1 kHz loop for 45 ms
+    (bench/bench_realtime.py). Frozen start-up objects are never walked again; collections
+    still run, over what the loop itself allocates. Call it once the nodes are built.
+    """
+    gc.collect()
+    gc.freeze()
+
+
 def run(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None,
         prog: Optional[str] = None,
         executor_factory: Optional[Callable[[], Executor]] = None) -> int:
@@ -226,6 +240,7 @@ def run(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None,
             raise
         executor = (executor_factory or SingleThreadedExecutor)()
         executor.add_node(node)
+        freeze_start_up_objects()
         try:
             executor.spin()
         except (KeyboardInterrupt, ExternalShutdownException):
