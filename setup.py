@@ -54,6 +54,7 @@ setup(
             'identifier = servo_ident.nodes.identifier:main',
             'plant = servo_ident.nodes.plant:main',
             'miac = servo_ident.nodes.miac:main',
+            'compose = servo_ident.nodes.compose:main',
         ],
     },
 )

@@ -16,7 +16,7 @@
 Real-time loop benchmark (issue 6 item 1): the plant in ``realtime`` mode closed by the MIAC.
 
 Run: ``.venv/bin/python bench/bench_realtime.py [--seconds 60] [--rates 1000,500,250]
-[--layouts processes,one] [--costs S] [--profile S] [--figure out.png]``.
+[--layouts processes,composed,one,echo,echo_one] [--costs S] [--profile S] [--figure PNG]``.
 
 For each sample rate and layout, the plant runs in this process (config/demo.yaml, ``mode
 realtime``, ``sample_time`` = 1 / rate, the identifier's and the MIAC's too) on the
@@ -24,6 +24,7 @@ EventsExecutor, timed by :class:`TimedPlant`: the perf_counter instant just befo
 state is published and the instant each command arrives. Layouts:
 
 - ``processes``: identifier and MIAC as two processes over DDS (a fresh domain, LOCALHOST);
+- ``composed``: identifier and MIAC in one process (``compose``), over DDS to this one;
 - ``one``: all three nodes in this process, on the one executor;
 - ``echo`` / ``echo_one``: the floor. :class:`Echo` (a node that answers each joint state at
   once with a P law: same topics, types, QoS and executor, no other work) in the MIAC's
@@ -151,7 +152,8 @@ def echo_main() -> int:
 
 
 #: Layouts: the nodes in their own processes (``processes``, ``echo``) or in this one.
-PROCESS_NODES = {'processes': ('identifier', 'miac'), 'echo': ('echo',)}
+PROCESS_NODES = {'processes': ('identifier', 'miac'), 'composed': ('compose',),
+                 'echo': ('echo',)}
 
 
 def start_processes(layout: str, domain: int, sample_time: float, log_dir: str) -> list:
@@ -162,9 +164,10 @@ def start_processes(layout: str, domain: int, sample_time: float, log_dir: str) 
         if name == 'echo':
             args = [sys.executable, os.path.abspath(__file__), '--echo-node']
         else:
+            # compose: identifier + miac in one process (-p overrides apply to both)
             args = [sys.executable, '-m', f'servo_ident.nodes.{name}', '--ros-args',
                     '--params-file', PARAMS]
-            for k, v in overrides(sample_time, name).items():
+            for k, v in overrides(sample_time, 'miac' if name == 'compose' else name).items():
                 args += ['-p', f'{k}:={str(v).lower() if isinstance(v, bool) else v}']
         with open(os.path.join(log_dir, f'realtime_{name}.log'), 'w') as log:
             procs.append(subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT))
@@ -320,7 +323,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
     parser.add_argument('--seconds', type=float, default=60.0, help='measured wall s per run')
     parser.add_argument('--rates', default='1000,500,250', help='sample rates [Hz]')
-    parser.add_argument('--layouts', default='processes,one')
+    parser.add_argument('--layouts', default='processes,composed,one,echo,echo_one')
     parser.add_argument('--profile', type=float, default=0.0, metavar='S',
                         help='profile the one-process layout at the first rate for S s')
     parser.add_argument('--costs', type=float, default=0.0, metavar='S',

@@ -31,6 +31,8 @@ for exe in "$lib"/*; do
   name=$(basename "$exe")
   [ "$name" = servo-ident ] && continue
   cfg="$share/config/$name.yaml"
+  # compose runs several nodes (default identifier + miac), each from its section of demo.yaml
+  [ "$name" = compose ] && cfg="$share/config/demo.yaml"
   test -f "$cfg" || { echo "ros2 layout: no config/$name.yaml installed for $name" >&2; exit 1; }
   python scripts/check_node_exe.py "$exe" "$cfg"
 done

@@ -32,7 +32,7 @@ import struct
 import subprocess
 import sys
 import time
-from typing import Optional
+from typing import Optional, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
@@ -265,9 +265,10 @@ class Processes:
     def _on_applied(self, msg):
         self.applied.append((common.stamp_to_ns(msg.header.stamp), msg.position[0]))
 
-    def start(self, name: str, *params: str, params_file: Optional[str] = None) -> None:
-        """Start ``python -m servo_ident.nodes.<name>`` with ``-p`` overrides."""
-        args = [sys.executable, '-m', f'servo_ident.nodes.{name}', '--ros-args']
+    def start(self, name: str, *params: str, params_file: Optional[str] = None,
+              args_before: Sequence[str] = ()) -> None:
+        """Start ``python -m servo_ident.nodes.<name> [args_before]`` with ``-p`` overrides."""
+        args = [sys.executable, '-m', f'servo_ident.nodes.{name}', *args_before, '--ros-args']
         if params_file:
             args += ['--params-file', params_file]
         for p in params:

@@ -224,13 +224,29 @@ def run(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None,
     ``executor_factory`` builds the executor after init (default: SingleThreadedExecutor).
     """
     prog = prog or getattr(node_class, 'executable', None) or node_class.__name__
+    return run_nodes([node_class], args, prog, executor_factory)
+
+
+def run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Sequence[str]],
+              prog: str, executor_factory: Optional[Callable[[], Executor]] = None) -> int:
+    """
+    Like :func:`run`, for several nodes in this one process, on one executor.
+
+    Each node reads its own section of the params file (by node name). What composing
+    saves is the process boundary between them: their messages to each other stay in the
+    process and one executor wakes up per sample instead of one per node.
+    """
     rclpy.init(args=args)
-    node = None
+    nodes = []
     try:
+        where = ''
         try:
-            node = node_class()
+            for node_class in node_classes:
+                if len(node_classes) > 1:
+                    where = f'{getattr(node_class, "executable", node_class.__name__)}: '
+                nodes.append(node_class())
         except (ParameterException, ValueError, TypeError) as exc:
-            print(f'{prog}: error: {one_line(exc)}', file=sys.stderr)
+            print(f'{prog}: error: {where}{one_line(exc)}', file=sys.stderr)
             return 2
         except (KeyboardInterrupt, ExternalShutdownException):
             return 0
@@ -239,7 +255,8 @@ def run(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None,
                 return 0
             raise
         executor = (executor_factory or SingleThreadedExecutor)()
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         freeze_start_up_objects()
         try:
             executor.spin()
@@ -249,8 +266,7 @@ def run(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None,
             executor.shutdown()
         return 0
     finally:
-        if node is not None:
-            destroy(node)
+        destroy(*nodes)
         if rclpy.ok():
             rclpy.shutdown()
 
@@ -316,16 +332,35 @@ def main_with_executor_option(node_class: Callable[..., Node], description: str,
     """
     argv = list(sys.argv if args is None else args)
     prog = getattr(node_class, 'executable', node_class.__name__)
+    parser = executor_parser(prog, description)
+    opts = parse_node_args(parser, argv)
+    if opts is None:
+        return 2
+    return run(node_class, argv, executor_factory=executor_factory(opts.executor))
+
+
+def executor_parser(prog: str, description: str) -> argparse.ArgumentParser:
+    """Return an argument parser with the nodes' ``--executor events|single`` option."""
     parser = argparse.ArgumentParser(prog=prog, description=description)
     parser.add_argument('--executor', choices=EXECUTORS, default='events',
                         help="events (default, fastest) or single (rclpy's "
                         'SingleThreadedExecutor)')
+    return parser
+
+
+def parse_node_args(parser: argparse.ArgumentParser,
+                    argv: Sequence[str]) -> Optional[argparse.Namespace]:
+    """
+    Parse the non-ROS part of ``argv``; None (after one line on stderr) if rcl refuses it.
+
+    A ``--ros-args`` part that rcl cannot parse (e.g. a params file that is not YAML) is one
+    line, like a bad value; argparse's own errors exit 2 as usual.
+    """
     try:
-        opts = parser.parse_args(remove_ros_args(argv)[1:])
+        return parser.parse_args(remove_ros_args(list(argv))[1:])
     except RuntimeError as exc:  # rcl's RCLInvalidROSArgsError
-        print(f'{prog}: error: {one_line(exc)}', file=sys.stderr)
-        return 2
-    return run(node_class, argv, executor_factory=executor_factory(opts.executor))
+        print(f'{parser.prog}: error: {one_line(exc)}', file=sys.stderr)
+        return None
 
 
 def destroy(*nodes: Node) -> None:
