@@ -263,10 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                  'lambda, |e|, R(tau))')
     g.add_argument('--json', metavar='FILE', help='write a JSON summary')
     g.add_argument('--quiet', action='store_true', help='no progress bar, no text summary')
-    g.add_argument('--engine', choices=ENGINES,
-                   help='python: the reference implementation throughout; compiled: the '
-                        'numba loop, CSV reader and writer (same results, 50-100x faster); auto: '
-                        'compiled for long records (default: $SERVO_IDENT_ENGINE or auto)')
+    _add_engine_arg(g)
     p.set_defaults(func=cmd_identify)
 
     p = verbs.add_parser(
@@ -311,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help='directory for the report (created if missing)')
     g.add_argument('--quiet', action='store_true', help='no progress bar, no text summary')
     _add_settle_arg(g)
+    _add_engine_arg(g)
     _add_test_args(p)
     p.set_defaults(func=cmd_paper)
 
@@ -385,6 +383,14 @@ def _check_test_args(args) -> None:
     if not 0.0 <= args.whiteness_threshold < 1.0:
         raise CliError(f'--whiteness-threshold must be in [0, 1), got '
                        f'{args.whiteness_threshold}', 2)
+
+
+def _add_engine_arg(g) -> None:
+    """Add --engine (reference Python or the compiled loops; same results)."""
+    g.add_argument('--engine', choices=ENGINES,
+                   help='python: the reference implementation throughout; compiled: the '
+                        'numba loop, CSV reader and writer (same results, 50-100x faster); auto: '
+                        'compiled for long records (default: $SERVO_IDENT_ENGINE or auto)')
 
 
 def _engine(args) -> str:

@@ -139,6 +139,18 @@ def test_paper_writes_the_report_directory(tmp_path, table, capsys):
     assert summary['validation_samples'] == [512, 1024]
 
 
+def test_paper_engines_write_identical_estimates(tmp_path, capsys):
+    summaries = {}
+    for engine in ('python', 'compiled'):
+        out = tmp_path / engine
+        assert main(['paper', str(DATA), '--out-dir', str(out), '--max-order', '2',
+                     '--engine', engine, '--quiet']) == 0
+        summaries[engine] = json.loads((out / 'summary.json').read_text())['methods']
+        for method in ('rls', 'wrls', 'awrls'):
+            summaries[engine][method]['csv'] = (out / f'estimates_{method}.csv').read_text()
+    assert summaries['python'] == summaries['compiled']
+
+
 @pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])
 def test_identify_a_rosbag(tmp_path, capsys, storage):
     rng = np.random.default_rng(8)
