@@ -297,7 +297,8 @@ def watch(state: WatchState, screen: Screen, rate: float, duration: Optional[flo
         end = start + duration if duration is not None else inf
         next_frame = inf if once else start
         next_check = start if once else inf
-        while True:
+        while context.ok():   # rclpy's SIGINT handler shuts the context down; the
+            # EventsExecutor's spin_once does not always raise after that, so look here too
             now = time.monotonic()
             if now >= next_check:
                 next_check = now + SETTLE_CHECK
@@ -311,6 +312,8 @@ def watch(state: WatchState, screen: Screen, rate: float, duration: Optional[flo
                 while next_frame <= now:
                     next_frame += period
             executor.spin_once(timeout_sec=max(min(next_frame, end, next_check) - now, 0.0))
+        if not context.ok():
+            raise ExternalShutdownException()
         if once or duration is not None:
             screen.show(render(state, width or screen.width(), now=time.monotonic(),
                                ascii_only=ascii_only))
