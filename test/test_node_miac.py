@@ -23,6 +23,7 @@ python-control's closed loop of the identified model and the pure signal generat
 
 import math
 from pathlib import Path
+import time
 
 import control
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -294,9 +295,11 @@ def test_a_queued_joint_state_gets_its_command_but_no_redesign(ros, skip):
     probe.health()
     node = probe.node
 
+    epoch = time.time_ns()   # stamps as a realtime plant sends them (the first is no overrun)
+
     def joint(stamp_ns):
         msg = JointState(name=['piston'], position=[0.1], velocity=[0.0], effort=[0.0])
-        msg.header.stamp = common.ns_to_stamp(stamp_ns)
+        msg.header.stamp = common.ns_to_stamp(epoch + stamp_ns)
         probe.pub_joint.publish(msg)
     # two samples 1 s apart by stamp, handled back to back: the second one was queued
     joint(0)

@@ -417,7 +417,7 @@ class Miac(Node):
         self.last_rejection_time = math.nan
 
         self._y_sel = [cfg['y_joint'], 0]
-        self._last_arrival = (0, 0)   # (monotonic ns, stamp ns) of the previous joint state
+        self._last_arrival: Optional[tuple] = None  # (monotonic ns, stamp ns), last joint
         self._t_first: Optional[int] = None
         self._t_now = 0.0
         self._theta: Optional[np.ndarray] = None
@@ -696,8 +696,8 @@ class Miac(Node):
 
         # the command first, with the gains designed last cycle, then the redesign for the
         # next one: the retune stays off the sample-to-command latency (Astrom & Wittenmark,
-        # Computer-Controlled Systems, sec. 9.3: compute the output as soon as possible
-        # after the sample, update the controller after it is out)
+        # Computer-Controlled Systems, on the computational delay: compute the output as
+        # soon as possible after the sample, update the controller after it is out)
         start = time.perf_counter_ns()
         if cfg['mode'] == 'closed_loop':
             u = self._pid.step(r, y)
@@ -757,11 +757,11 @@ class Miac(Node):
         a source slower than real time counts. With simulated time (lockstep) the plant
         waits for every command and answers fast: never an overrun.
         """
-        last_arrival, last_stamp = self._last_arrival
+        last = self._last_arrival
         self._last_arrival = (arrival, stamp)
-        if self.get_clock().ros_time_is_active:
+        if last is None or self.get_clock().ros_time_is_active:
             return False
-        return 2 * (arrival - last_arrival) < stamp - last_stamp
+        return 2 * (arrival - last[0]) < stamp - last[1]
 
     def _retune(self, t: float) -> None:
         """Run the supervisor on the newest model (or hold when it or the health is stale)."""
