@@ -21,9 +21,9 @@ The named nodes (default ``identifier miac``; any of ``plant identifier miac``, 
 once) are built in this process and spun by one executor; each reads its own section of the
 params file, and ``-p`` overrides apply to all of them. Topics, parameters, services and
 /diagnostics are exactly those of the separate executables. What it saves is the process
-boundary: bench/bench_realtime.py measured the identifier and the MIAC at 1 kHz using 875
-us of CPU per sample composed against 1188 us as two processes, and 8 % late commands
-against 27 %.
+boundary: bench/bench_realtime.py (1 kHz, three runs of 20 s) measured the identifier and
+the MIAC using 0.90 ms of CPU per sample composed against 1.22 ms as two processes, p50
+latency 0.48-0.58 ms against 0.81-0.92 ms and 21-31 % late commands against 40-46 %.
 """
 
 import sys
