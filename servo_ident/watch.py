@@ -254,6 +254,27 @@ def _sigint_held():
         block(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
+@contextlib.contextmanager
+def _sigint_flag():
+    """
+    Yield a flag that a Ctrl-C sets, instead of raising KeyboardInterrupt.
+
+    The view's own Context installs no rclpy signal handler, so SIGINT is Python's
+    KeyboardInterrupt; raised while the main thread is inside the EventsExecutor's
+    spin_once, the C++ side can swallow it (the view then ran on after Ctrl-C, seen once in
+    a few full test runs). A handler that only sets a flag loses nothing; the loop reads it.
+    """
+    flag = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: flag.set())
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _executor(context: Context):
     """Return the fastest executor available on ``context`` (the C++ EventsExecutor)."""
     try:
@@ -283,40 +304,41 @@ def watch(state: WatchState, screen: Screen, rate: float, duration: Optional[flo
         duration = ONCE_CAP
     inf = float('inf')
     try:
-        with _sigint_held():
-            rclpy.init(context=context, domain_id=domain_id)  # None: ROS_DOMAIN_ID
-            try:
-                node = Watcher(state, context=context)
-            except NameValidationException as exc:
-                raise ValueError(common.one_line(exc)) from None
-            executor = _executor(context)
-            executor.add_node(node)
-            executor.spin_once(timeout_sec=0.0)
-        start = time.monotonic()
-        state.started = start
-        end = start + duration if duration is not None else inf
-        next_frame = inf if once else start
-        next_check = start if once else inf
-        while context.ok():   # rclpy's SIGINT handler shuts the context down; the
-            # EventsExecutor's spin_once does not always raise after that, so look here too
-            now = time.monotonic()
-            if now >= next_check:
-                next_check = now + SETTLE_CHECK
-                if state.settled(now):
+        with _sigint_flag() as interrupted:
+            with _sigint_held():
+                rclpy.init(context=context, domain_id=domain_id)  # None: ROS_DOMAIN_ID
+                try:
+                    node = Watcher(state, context=context)
+                except NameValidationException as exc:
+                    raise ValueError(common.one_line(exc)) from None
+                executor = _executor(context)
+                executor.add_node(node)
+                executor.spin_once(timeout_sec=0.0)
+            start = time.monotonic()
+            state.started = start
+            end = start + duration if duration is not None else inf
+            next_frame = inf if once else start
+            next_check = start if once else inf
+            while not interrupted.is_set() and context.ok():
+                now = time.monotonic()
+                if now >= next_check:
+                    next_check = now + SETTLE_CHECK
+                    if state.settled(now):
+                        break
+                if now >= end:
                     break
-            if now >= end:
-                break
-            if now >= next_frame:
-                screen.show(render(state, width or screen.width(), now=now,
-                                   ascii_only=ascii_only, hint='Ctrl-C quits'))
-                while next_frame <= now:
-                    next_frame += period
-            executor.spin_once(timeout_sec=max(min(next_frame, end, next_check) - now, 0.0))
-        if not context.ok():
-            raise ExternalShutdownException()
-        if once or duration is not None:
-            screen.show(render(state, width or screen.width(), now=time.monotonic(),
-                               ascii_only=ascii_only))
+                if now >= next_frame:
+                    screen.show(render(state, width or screen.width(), now=now,
+                                       ascii_only=ascii_only, hint='Ctrl-C quits'))
+                    while next_frame <= now:
+                        next_frame += period
+                executor.spin_once(
+                    timeout_sec=max(min(next_frame, end, next_check) - now, 0.0))
+            if interrupted.is_set() or not context.ok():
+                raise KeyboardInterrupt
+            if once or duration is not None:
+                screen.show(render(state, width or screen.width(), now=time.monotonic(),
+                                   ascii_only=ascii_only))
     except (KeyboardInterrupt, ExternalShutdownException):
         if once:  # no snapshot: say so the shell way
             return 130

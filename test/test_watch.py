@@ -451,6 +451,19 @@ def test_sigint_ends_the_live_view_quietly():
     assert 'Traceback' not in err + out and err == ''
 
 
+def test_ctrl_c_sets_the_views_flag_and_the_handler_is_restored():
+    from servo_ident.watch import _sigint_flag
+    previous = signal.getsignal(signal.SIGINT)
+    with _sigint_flag() as interrupted:
+        assert not interrupted.is_set()
+        os.kill(os.getpid(), signal.SIGINT)   # no KeyboardInterrupt: only the flag
+        deadline = time.monotonic() + 5.0
+        while not interrupted.is_set() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert interrupted.is_set()
+    assert signal.getsignal(signal.SIGINT) is previous
+
+
 def test_without_rclpy_the_command_is_one_line_and_status_1(monkeypatch, capsys):
     import servo_ident
     monkeypatch.setitem(sys.modules, 'rclpy', None)   # import rclpy raises ImportError
