@@ -339,13 +339,17 @@ def test_killing_the_miac_process_centres_the_valve_within_the_command_timeout(
     run.start('plant', f'mode:={mode}', f'command_timeout:={command_timeout}',
               f'lockstep_timeout:={lockstep_timeout}', 'diagnostics_period:=0.05',
               'publish_pressures:=false')
-    assert run.spin_until(lambda: int(plant_field(run, 'commands')) > 300), 'no closed loop'
+    # the probe's own stream must be matched too (its endpoint can be discovered after the
+    # plant's /diagnostics one): 100 applied commands seen here
+    assert run.spin_until(lambda: int(plant_field(run, 'commands')) > 300
+                          and len(run.applied) >= 100), 'no closed loop'
     assert plant_field(run, 'watchdog_active') == 'False'
     # (a plant that starts before the MIAC is matched may trip once before the first command)
     trips = int(plant_field(run, 'watchdog_trips'))
     assert all(u != 0.0 for _, u in run.applied[-100:]), 'the MIAC drives the valve'
     n_seen = len(run.applied)
     killed_at = run.applied[-1][0]
+    killed_wall = time.time_ns()   # realtime stamps are the plant's wall-clock sample times
     run.procs['miac'].send_signal(signal.SIGKILL)
     assert run.spin_until(lambda: plant_field(run, 'watchdog_active') == 'True', 10.0)
     run.ros.spin_for(0.3)
@@ -362,10 +366,11 @@ def test_killing_the_miac_process_centres_the_valve_within_the_command_timeout(
     assert len(lines) == trips + 1, run.log('plant').read_text()
     silent = float(lines[-1].split('no command for ')[1].split(' s')[0])
     if mode == 'realtime':
-        # plant time from the last sample seen with the MIAC alive (the probe lags the plant
-        # by a few samples at most) to the centred one
+        # from the kill (wall clock, which realtime stamps follow; not the last sample the
+        # probe had seen: under load the probe lags the plant by 0.1 s and more) to the
+        # centred sample
         assert silent == pytest.approx(command_timeout, abs=1.5e-3)
-        assert (centred_at - killed_at) * 1e-9 <= command_timeout + 0.05
+        assert (centred_at - killed_wall) * 1e-9 <= command_timeout + 0.05
     else:
         # lockstep: the silence is the samples' time plus the wall time waited out in
         # lockstep timeouts, so it trips after ceil(command_timeout / lockstep_timeout)
