@@ -346,6 +346,8 @@ def test_killing_the_miac_process_centres_the_valve_within_the_command_timeout(
     assert plant_field(run, 'watchdog_active') == 'False'
     # (a plant that starts before the MIAC is matched may trip once before the first command)
     trips = int(plant_field(run, 'watchdog_trips'))
+    # (a loaded machine can make the live MIAC miss a 30 ms lockstep timeout too)
+    timeouts_before = int(plant_field(run, 'lockstep_timeouts'))
     assert all(u != 0.0 for _, u in run.applied[-100:]), 'the MIAC drives the valve'
     n_seen = len(run.applied)
     killed_at = run.applied[-1][0]
@@ -375,7 +377,7 @@ def test_killing_the_miac_process_centres_the_valve_within_the_command_timeout(
         # lockstep: the silence is the samples' time plus the wall time waited out in
         # lockstep timeouts, so it trips after ceil(command_timeout / lockstep_timeout)
         # timeouts at most, no later than command_timeout + lockstep_timeout
-        timeouts = int(fields['lockstep_timeouts'])
+        timeouts = int(fields['lockstep_timeouts']) - timeouts_before
         assert 1 <= timeouts <= math.ceil(command_timeout / lockstep_timeout)
         assert command_timeout <= silent <= command_timeout + lockstep_timeout
         assert (centred_at - killed_at) * 1e-9 <= 0.05  # a few samples: no free run
