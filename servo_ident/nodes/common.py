@@ -262,6 +262,12 @@ def run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Sequen
             executor.spin()
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        except RuntimeError:
+            # rclpy's executors check the context, then build a wait set on it: a SIGINT
+            # between the two comes out as RCLError ('context is not valid'), not as
+            # ExternalShutdownException (seen once at Ctrl-C in a clean-clone layout check)
+            if rclpy.ok():
+                raise
         finally:
             executor.shutdown()
         return 0
