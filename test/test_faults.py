@@ -346,7 +346,6 @@ def test_killing_the_miac_process_centres_the_valve_within_the_command_timeout(
     assert plant_field(run, 'watchdog_active') == 'False'
     # (a plant that starts before the MIAC is matched may trip once before the first command)
     trips = int(plant_field(run, 'watchdog_trips'))
-    # (a loaded machine can make the live MIAC miss a 30 ms lockstep timeout too)
     timeouts_before = int(plant_field(run, 'lockstep_timeouts'))
     assert all(u != 0.0 for _, u in run.applied[-100:]), 'the MIAC drives the valve'
     n_seen = len(run.applied)
@@ -375,10 +374,11 @@ def test_killing_the_miac_process_centres_the_valve_within_the_command_timeout(
         assert (centred_at - killed_wall) * 1e-9 <= command_timeout + 0.05
     else:
         # lockstep: the silence is the samples' time plus the wall time waited out in
-        # lockstep timeouts, so it trips after ceil(command_timeout / lockstep_timeout)
-        # timeouts at most, no later than command_timeout + lockstep_timeout
-        timeouts = int(fields['lockstep_timeouts']) - timeouts_before
-        assert 1 <= timeouts <= math.ceil(command_timeout / lockstep_timeout)
+        # lockstep timeouts, so it trips no later than command_timeout + lockstep_timeout
+        # (the plant's own figure). The timeouts since the last status before the kill are
+        # at least one; not bounded above: on a loaded machine the live MIAC misses the
+        # 30 ms timeout too, up to 10 times in that window in a clean-clone run
+        assert int(fields['lockstep_timeouts']) - timeouts_before >= 1
         assert command_timeout <= silent <= command_timeout + lockstep_timeout
         assert (centred_at - killed_at) * 1e-9 <= 0.05  # a few samples: no free run
 
