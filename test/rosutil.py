@@ -22,6 +22,8 @@ on the machine (style.md). Teardown order: executor, nodes, context.
 
 import itertools
 import os
+import select
+import signal
 import subprocess
 import sys
 import time
@@ -115,3 +117,27 @@ def assert_one_line_error(proc: subprocess.CompletedProcess, prog: str,
     for word in words:
         assert word in lines[0], proc.stderr
     assert 'Traceback' not in proc.stderr + proc.stdout
+
+
+def interrupt_when_ready(proc: subprocess.Popen, stream, is_ready: Callable[[str], bool],
+                         settle: float = 0.0, timeout: float = 30.0):
+    """
+    SIGINT ``proc`` once a line of ``stream`` is ready; return ``(stdout, stderr)``.
+
+    ``stream`` is the process's stdout or stderr, ``is_ready`` tests each line; ``settle``
+    seconds pass between the ready line and the SIGINT. The process is killed if it never
+    gets ready or does not stop within 20 s (the assertion or timeout still fails).
+    """
+    try:
+        ready, deadline = False, time.monotonic() + timeout
+        while not ready and time.monotonic() < deadline:
+            if select.select([stream], [], [], 1.0)[0]:
+                ready = is_ready(stream.readline())
+        assert ready, 'the process never got ready'
+        time.sleep(settle)
+        proc.send_signal(signal.SIGINT)
+        return proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -23,11 +23,8 @@ oracle for what the node must publish.
 import json
 import os
 from pathlib import Path
-import select
-import signal
 import subprocess
 import sys
-import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -35,7 +32,7 @@ from numpy.testing import assert_array_equal
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rosutil import assert_one_line_error, start_with_params_file
+from rosutil import assert_one_line_error, interrupt_when_ready, start_with_params_file
 from scipy.signal import lfilter
 from sensor_msgs.msg import JointState
 
@@ -555,19 +552,9 @@ def test_sigint_saves_the_state_and_exits_zero(tmp_path):
                              '--ros-args', '-p', f'state_file:={path}'],
                             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
                             env=env, cwd=str(tmp_path))
-    try:
-        ready, deadline = False, time.monotonic() + 30.0
-        while not ready and time.monotonic() < deadline:
-            if select.select([proc.stderr], [], [], 1.0)[0]:
-                ready = 'identifying' in proc.stderr.readline()
-        assert ready
-        time.sleep(1.0)  # 'identifying' is the constructor's last line: let it spin
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    # 'identifying' is the constructor's last line: let it spin 1 s before the SIGINT
+    _, err = interrupt_when_ready(proc, proc.stderr, lambda line: 'identifying' in line,
+                                  settle=1.0)
     assert proc.returncode == 0, err
     assert 'Traceback' not in err
     state = load_state(str(path), 'identifier')

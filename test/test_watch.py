@@ -23,7 +23,6 @@ command as a subprocess (``--once`` on a private domain, SIGINT, rclpy missing).
 import io
 import math
 import os
-import select
 import signal
 import subprocess
 import sys
@@ -31,6 +30,7 @@ import time
 
 import numpy as np
 import pytest
+from rosutil import interrupt_when_ready
 
 from servo_ident import cli
 from servo_ident.watch_view import (LIGHT, render, SPARK, sparkline, Status, TopicStats,
@@ -435,18 +435,8 @@ def test_sigint_ends_the_live_view_quietly():
     proc = subprocess.Popen([sys.executable, '-m', 'servo_ident.cli', 'watch', '--rate', '20'],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=_cli_env(_domain(), 'OFF'))
-    try:
-        ready, deadline = False, time.monotonic() + 30.0
-        while not ready and time.monotonic() < deadline:
-            if select.select([proc.stdout], [], [], 1.0)[0]:
-                ready = proc.stdout.readline().startswith('servo-ident watch')
-        assert ready
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    out, err = interrupt_when_ready(proc, proc.stdout,
+                                    lambda line: line.startswith('servo-ident watch'))
     assert proc.returncode == 0, err
     assert 'Traceback' not in err + out and err == ''
 
