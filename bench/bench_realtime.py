@@ -151,7 +151,7 @@ def echo_main() -> int:
     return common.run(Echo, sys.argv[:1], executor_factory=common.executor_factory('events'))
 
 
-#: Layouts: the nodes in their own processes (``processes``, ``echo``) or in this one.
+#: The layouts whose nodes run as processes (the others run in this one), and those processes.
 PROCESS_NODES = {'processes': ('identifier', 'miac'), 'composed': ('compose',),
                  'echo': ('echo',)}
 
