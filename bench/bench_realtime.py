@@ -61,6 +61,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from servo_ident import demo
+from servo_ident.demo import runners
 from servo_ident.nodes import common
 from servo_ident.nodes.identifier import Identifier
 from servo_ident.nodes.miac import Miac
@@ -220,7 +221,7 @@ def run(layout: str, rate: float, seconds: float, domain: int, log_dir: str,
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST' if remote else 'OFF'
     context = Context()
     rclpy.init(context=context, domain_id=domain)
-    executor = demo._executor(context)
+    executor = runners._executor(context)
     for name in ('plant', 'identifier', 'miac'):
         rclpy.logging.get_logger(name).set_level(LoggingSeverity.WARN)
     cli = ['--ros-args', '--params-file', PARAMS]
@@ -232,10 +233,10 @@ def run(layout: str, rate: float, seconds: float, domain: int, log_dir: str,
             nodes.append(Echo(context=context))
         else:
             nodes.append(Identifier(context=context, cli_args=cli,
-                                    parameter_overrides=demo._parameters(overrides(ts))))
+                                    parameter_overrides=runners._parameters(overrides(ts))))
             nodes.append(Miac(context=context, cli_args=cli,
-                              parameter_overrides=demo._parameters(overrides(ts, 'miac'))))
-        plant = TimedPlant(context=context, cli_args=cli, parameter_overrides=demo._parameters(
+                              parameter_overrides=runners._parameters(overrides(ts, 'miac'))))
+        plant = TimedPlant(context=context, cli_args=cli, parameter_overrides=runners._parameters(
             {'mode': 'realtime', 'sample_time': ts, 'publish_pressures': False,
              'substeps': max(10, int(round(10 * ts / 1e-3)))}))
         nodes.append(plant)

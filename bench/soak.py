@@ -38,6 +38,7 @@ from rclpy.context import Context
 from rclpy.logging import LoggingSeverity
 
 from servo_ident import demo
+from servo_ident.demo import runners
 from servo_ident.nodes import common
 from servo_ident.nodes.identifier import Identifier
 from servo_ident.nodes.miac import Miac
@@ -59,7 +60,7 @@ def soak(samples: int, every: int, domain_id: int, log=print) -> dict:
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'OFF'
     context = Context()
     rclpy.init(context=context, domain_id=domain_id)
-    executor = demo._executor(context)
+    executor = runners._executor(context)
     for name in ('plant', 'identifier', 'miac'):
         rclpy.logging.get_logger(name).set_level(LoggingSeverity.WARN)
     cli = ['--ros-args', '--params-file', str(demo.DEFAULT_PARAMS)]
@@ -67,7 +68,7 @@ def soak(samples: int, every: int, domain_id: int, log=print) -> dict:
     figures = {'samples_asked': samples, 'every': every, 'nan_at': None}
     try:
         plant = Plant(context=context, cli_args=cli,
-                      parameter_overrides=demo._parameters({'mode': 'lockstep'}))
+                      parameter_overrides=runners._parameters({'mode': 'lockstep'}))
         ident = Identifier(context=context, cli_args=cli)
         miac = Miac(context=context, cli_args=cli)
         nodes = [miac, ident, plant]
@@ -92,7 +93,7 @@ def soak(samples: int, every: int, domain_id: int, log=print) -> dict:
             traces.append(est.trace)
             rss.append(rss_mib())
             mass, supply = JUMPS[jumps % len(JUMPS)]
-            plant.set_parameters(demo._parameters({'mass': mass, 'supply_pressure': supply}))
+            plant.set_parameters(runners._parameters({'mass': mass, 'supply_pressure': supply}))
             jumps += 1
             if len(rss) % 10 == 0:
                 wall = time.monotonic() - started

@@ -1,0 +1,223 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""``servo-ident demo``: the options, both runs, the figures, summary.json and the text report."""
+
+import argparse
+import json
+import os
+from pathlib import Path
+import sys
+from typing import Any, Dict, List, Mapping, Optional, Sequence
+
+import numpy as np
+
+from servo_ident.demo.figures import write_figures
+from servo_ident.demo.metrics import summarise
+from servo_ident.demo.runners import run_in_process, run_processes
+from servo_ident.demo.scenarios import (BASELINE_MODELS, COLUMNS, DEFAULT_PARAMS, demo_settings,
+                                        DemoError, SCENARIO_TEXT, SCENARIOS, unique_domain_id)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``servo-ident demo`` options to ``parser``."""
+    parser.add_argument('--params', default=str(DEFAULT_PARAMS), metavar='YAML',
+                        help='combined parameter file of the three nodes (default '
+                             'config/demo.yaml); its demo section holds the defaults below')
+    parser.add_argument('--duration', type=float, metavar='S',
+                        help='simulated seconds per run (default from the file, 20)')
+    parser.add_argument('--change-time', type=float, metavar='S',
+                        help='simulated second of the plant change (default half the run)')
+    parser.add_argument('--scenario', choices=tuple(SCENARIOS),
+                        help='plant change (default pressure_drop: ' +
+                             SCENARIO_TEXT['pressure_drop'] + ')')
+    parser.add_argument('--baseline-model', choices=BASELINE_MODELS,
+                        help='nominal model the fixed PID is designed from: mean (default) = '
+                             "the mean estimate over the second half of the MIAC run's "
+                             'nominal phase, last = its last estimate before the change')
+    parser.add_argument('--processes', action='store_true',
+                        help='run plant, identifier and MIAC as three processes over DDS')
+    parser.add_argument('--out-dir', default='demo_out', metavar='DIR',
+                        help='directory for the figures and summary.json (default demo_out)')
+    parser.add_argument('--bag', metavar='BAG',
+                        help='record the runs as rosbag2: BAG (MIAC run, every topic) and '
+                             'BAG/fixed_pid; with --processes BAG/<node> and '
+                             'BAG/fixed_pid/<node>')
+    parser.add_argument('--quiet', action='store_true', help='no progress bar, no text')
+    parser.add_argument('--verbose', action='store_true',
+                        help="the nodes' log messages on stderr (in-process; with --processes "
+                             'they are in DIR/logs)')
+
+
+def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float = 20.0,
+             change_time: Optional[float] = None, scenario: str = 'pressure_drop',
+             processes: bool = False, progress: bool = True, figures: bool = True,
+             baseline_model: str = 'mean', verbose: bool = False,
+             runner_options: Optional[Mapping[str, Any]] = None,
+             bag: Optional[os.PathLike] = None) -> Dict[str, Any]:
+    """
+    Run both scenarios and write the figures and ``summary.json``; return the summary.
+
+    The fixed PID is designed from the nominal model of the MIAC run: ``baseline_model =
+    'mean'`` (default) the mean of the identifier's estimates over the second half of the
+    nominal phase (the window of ``tracking_rms_before``), ``'last'`` its last estimate before
+    the change (one draw of a fluctuating estimate). ``runner_options`` go to the in-process
+    runner (``context``, ``executor``, ``hook``). ``bag``: record the runs there (module
+    docstring: layout).
+    """
+    if baseline_model not in BASELINE_MODELS:
+        raise DemoError(f'baseline model must be one of {", ".join(BASELINE_MODELS)}')
+    if not duration > 0.0:
+        raise DemoError(f'duration must be > 0, got {duration}')
+    change_time = duration / 2.0 if change_time is None else change_time
+    if not 0.0 < change_time < duration:
+        raise DemoError(f'change time {change_time} must lie inside the run (0, {duration})')
+    if scenario not in SCENARIOS:
+        raise DemoError(f'unknown scenario {scenario!r}; choose one of {", ".join(SCENARIOS)}')
+    change = SCENARIOS[scenario]
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DemoError(f'cannot create {out}: {exc.strerror}') from None
+    params_file = Path(params_file)
+    if not params_file.exists():
+        raise DemoError(f'parameter file {params_file} not found')
+    bag = None if bag is None else Path(bag).expanduser()
+    if bag is not None and bag.exists():
+        raise DemoError(f'bag {bag} exists already: give a new path')
+    bags = {0: bag, 1: None if bag is None else bag / 'fixed_pid'}
+
+    def run(label, overrides, domain_offset):
+        if processes:
+            return run_processes(label, params_file, duration, change_time, change, overrides,
+                                 progress=progress, log_dir=out / 'logs',
+                                 domain_id=unique_domain_id() + domain_offset,
+                                 bag=bags[domain_offset])
+        return run_in_process(label, params_file, duration, change_time, change, overrides,
+                              progress=progress, verbose=verbose, bag=bags[domain_offset],
+                              **dict(runner_options or {}))
+
+    miac = run('MIAC', {'tuning': 'adaptive'}, 0)
+    if baseline_model == 'last':
+        theta_nominal = miac.theta_before(change_time)
+    else:
+        theta_nominal = miac.theta_mean(change_time / 2.0, change_time)
+    if theta_nominal is None:
+        raise DemoError('the identifier published no theta during the nominal phase')
+    fixed = run('fixed PID', {'tuning': 'model',
+                              'model_theta': [float(v) for v in theta_nominal]}, 1)
+    miac.label, fixed.label = 'miac', 'fixed'
+    import yaml
+    with open(params_file) as f:
+        doc = yaml.safe_load(f) or {}
+    miac_params = (doc.get('miac') or {}).get('ros__parameters', {}) or {}
+    summary = summarise(miac, fixed, change_time=change_time, duration=duration,
+                        scenario=scenario, change=change, theta_nominal=theta_nominal,
+                        reference_amplitude=float(miac_params.get('reference_amplitude',
+                                                                  0.03)),
+                        mode='processes' if processes else 'in-process')
+    summary['identified_theta']['nominal_from'] = (
+        'last estimate before the change' if baseline_model == 'last' else
+        f'mean estimate over [{change_time / 2.0:g}, {change_time:g}) s')
+    if figures:
+        title = (f'MIAC vs fixed PID ({"three processes" if processes else "in-process"}, '
+                 f'lockstep); at t = {change_time:g} s: {SCENARIO_TEXT[scenario]}')
+        if len(title) > 110:
+            head, _, tail = title.partition('; ')
+            title = f'{head}\n{tail}'
+
+        summary['figures'] = [p.name for p in write_figures(miac, fixed, out, change_time,
+                                                            title)]
+    np.savez_compressed(out / 'traces.npz', columns=np.array(COLUMNS),
+                        theta_labels=np.array(miac.theta_labels),
+                        **{f'{tr.label}_{part}': getattr(tr, part) for tr in (miac, fixed)
+                           for part in ('state', 'theta_k', 'theta', 'lam', 'error')})
+    with open(out / 'summary.json', 'w') as f:
+        json.dump(summary, f, indent=2, default=_json_default)
+        f.write('\n')
+    summary['_traces'] = (miac, fixed)
+    return summary
+
+
+def _json_default(obj):
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f'cannot serialise {type(obj).__name__}')
+
+
+def report_lines(summary: Mapping[str, Any]) -> List[str]:
+    """Return the text summary printed at the end of the demo."""
+    m, f = summary['miac'], summary['fixed']
+    acc = summary['acceptance']
+    lines = [f'scenario {summary["scenario"]["name"]}: {summary["scenario"]["description"]}',
+             f'{"":24s}{"MIAC":>12s}{"fixed PID":>12s}']
+    for key, scale, unit in (('tracking_rms_before', 1e3, 'mm'),
+                             ('tracking_rms_after', 1e3, 'mm'),
+                             ('tracking_rms_after_settled', 1e3, 'mm'),
+                             ('max_abs_error_after', 1e3, 'mm'),
+                             ('saturation_fraction', 1.0, ''),
+                             ('loop_rate_hz', 1.0, 'Hz')):
+        lines.append(f'{key + (f" [{unit}]" if unit else ""):24s}{m[key] * scale:12.4g}'
+                     f'{f[key] * scale:12.4g}')
+    lines.append(f'before: MIAC / fixed = {summary["ratio_before_miac_over_fixed"]:.3f} '
+                 f'(target <= 1.1: {"met" if acc["before_within_10_percent"] else "NOT met"})')
+    lines.append(f'after: fixed / MIAC = {summary["ratio_after_fixed_over_miac"]:.3f} '
+                 f'(target >= 2: {"met" if acc["after_at_most_half_of_fixed"] else "NOT met"})')
+    lines.append(f'MIAC stable throughout: {acc["stable_throughout"]}; gain sets applied that '
+                 f'the model predicted unstable: {m.get("unstable_applied_cycles", "n/a")}')
+    lines.append(f'per-cycle cost (retune + guard + PID): median {m["cost_median_us"]:.0f} us, '
+                 f'p99 {m["cost_p99_us"]:.0f} us, max {m["cost_max_us"]:.0f} us')
+    for run, r in (('MIAC', m), ('fixed PID', f)):
+        timeouts = r.get('plant', {}).get('lockstep_timeouts', 0)
+        if timeouts:
+            lines.append(f'WARNING: {run} run: {timeouts} lockstep timeouts: the plant held a '
+                         'command, and each one delays every later command by a sample')
+    return lines
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Run ``servo-ident demo`` from parsed arguments; return the exit status."""
+    try:
+        settings = demo_settings(args.params)
+        duration = args.duration if args.duration is not None else float(
+            settings.get('duration', 20.0))
+        change_time = args.change_time if args.change_time is not None else (
+            float(settings['change_time']) if settings.get('change_time') else None)
+        scenario = args.scenario or str(settings.get('scenario', 'pressure_drop'))
+        baseline = args.baseline_model or str(settings.get('baseline_model', 'mean'))
+        summary = run_demo(args.params, args.out_dir, duration=duration,
+                           change_time=change_time, scenario=scenario,
+                           processes=args.processes, baseline_model=baseline,
+                           verbose=args.verbose, bag=args.bag,
+                           progress=not args.quiet and sys.stderr.isatty())
+    except DemoError as exc:
+        print(f'servo-ident: error: {exc}', file=sys.stderr)
+        return 1
+    if not args.quiet:
+        for line in report_lines(summary):
+            print(line)
+        print(f'wrote {", ".join(summary.get("figures", []))} and summary.json to '
+              f'{args.out_dir}' + (f'; the runs as rosbag2 to {args.bag}' if args.bag else ''))
+    return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run the demo as ``python -m servo_ident.demo``."""
+    parser = argparse.ArgumentParser(prog='servo-ident demo', description=__doc__.split(
+        '\n\n')[0].strip())
+    add_arguments(parser)
+    return run_cli(parser.parse_args(argv))

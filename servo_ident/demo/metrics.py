@@ -1,0 +1,117 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The demo's figures of merit: tracking, saturation, cost, and the summary.json content."""
+
+import math
+from typing import Any, Dict, Mapping, Optional, Sequence
+
+import numpy as np
+
+from servo_ident.demo.record import parsed, Trace
+from servo_ident.demo.scenarios import SCENARIO_TEXT, SOURCE_NAMES
+
+
+# ------------------------------------------------------------------------ evaluation
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else math.nan
+
+
+def metrics(trace: Trace, change_time: float, duration: float,
+            settle: Optional[float] = None) -> Dict[str, Any]:
+    """
+    Return the tracking figures of one run.
+
+    ``tracking_rms_before`` over ``[settle, change_time)`` (``settle`` defaults to half the
+    nominal phase, which leaves the MIAC's start-up on safe gains out; the same window for
+    both runs); ``tracking_rms_after`` and ``max_abs_error_after`` over ``[change_time,
+    duration)`` including the re-adaptation; ``tracking_rms_after_settled`` over the second
+    half of it; ``saturation_fraction`` over the whole run.
+    """
+    t = trace.column('time')
+    e = trace.column('error')
+    tc = change_time if math.isfinite(change_time) else duration / 2.0
+    settle = tc / 2.0 if settle is None else settle
+    before = (t >= settle) & (t < tc)
+    after = t >= tc
+    settled = t >= tc + (duration - tc) / 2.0
+    tail = t >= duration - 0.1 * duration
+    kp, ki, kd = (trace.column(c) for c in ('kp', 'ki', 'kd'))
+    out = {
+        'tracking_rms_before': _rms(e[before]),
+        'tracking_rms_after': _rms(e[after]),
+        'tracking_rms_after_settled': _rms(e[settled]),
+        'max_abs_error_after': float(np.max(np.abs(e[after]))) if after.any() else math.nan,
+        'max_abs_error_after_start': (float(np.max(np.abs(e[t >= settle])))
+                                      if (t >= settle).any() else math.nan),
+        'tracking_rms_last_10_percent': _rms(e[tail]),
+        'saturation_fraction': float(np.mean(trace.column('saturated'))) if len(t) else 0.0,
+        'samples': int(len(t)),
+        'loop_rate_hz': trace.loop_rate,
+        'gains_final': [float(kp[-1]), float(ki[-1]), float(kd[-1])] if len(t) else [],
+        'cost_median_us': float(np.median(trace.column('cost_us'))) if len(t) else math.nan,
+        'cost_p99_us': (float(np.percentile(trace.column('cost_us'), 99)) if len(t)
+                        else math.nan),
+        'cost_max_us': float(np.max(trace.column('cost_us'))) if len(t) else math.nan,
+        'source_fraction': {name: float(np.mean(trace.column('source') == code))
+                            for code, name in enumerate(SOURCE_NAMES)
+                            if np.any(trace.column('source') == code)},
+    }
+    status = trace.status
+    for key in ('accepted_cycles', 'rejected_cycles', 'unstable_applied_cycles',
+                'outside_radius_cycles', 'max_radius_applied', 'last_decision',
+                'last_rejection'):
+        if key in status:
+            out[key] = parsed(status[key])
+    out['rejections'] = {k[len('rejections: '):]: parsed(v) for k, v in status.items()
+                         if k.startswith('rejections: ')}
+    out['plant'] = dict(trace.extra.get('plant', {}))
+    return out
+
+
+def summarise(miac: Trace, fixed: Trace, *, change_time: float, duration: float,
+              scenario: str, change: Mapping[str, float], theta_nominal: Sequence[float],
+              reference_amplitude: float, mode: str) -> Dict[str, Any]:
+    """Return the summary.json content: both runs' figures, ratios and the acceptance."""
+    m = metrics(miac, change_time, duration)
+    f = metrics(fixed, change_time, duration)
+    ratio_before = m['tracking_rms_before'] / f['tracking_rms_before']
+    ratio_after = f['tracking_rms_after'] / m['tracking_rms_after']
+    bound = 0.5 * abs(reference_amplitude)
+    stable = bool(m['max_abs_error_after_start'] < bound
+                  and m['tracking_rms_last_10_percent'] < 5.0 * m['tracking_rms_before'])
+    unstable_applied = int(m.get('unstable_applied_cycles', 0) or 0)
+    final_theta = miac.theta[-1].tolist() if len(miac.theta) else []
+    return {
+        'scenario': {'name': scenario, 'description': SCENARIO_TEXT.get(scenario, ''),
+                     'change': dict(change), 'change_time': change_time,
+                     'duration': duration, 'mode': mode},
+        'miac': m,
+        'fixed': f,
+        'ratio_before_miac_over_fixed': ratio_before,
+        'ratio_after_fixed_over_miac': ratio_after,
+        'acceptance': {
+            'stable_throughout': stable,
+            'stable_definition': f'|e| < {bound:g} m after the start-up and the RMS of the '
+                                 'last 10 % below 5x the nominal RMS',
+            'no_unstable_gains_applied': unstable_applied == 0,
+            'before_within_10_percent': bool(ratio_before <= 1.1),
+            'after_at_most_half_of_fixed': bool(ratio_after >= 2.0),
+        },
+        'identified_theta': {'labels': miac.theta_labels,
+                             'nominal': [float(v) for v in theta_nominal],
+                             'final': final_theta},
+        'gains_final': {'miac': m['gains_final'], 'fixed': f['gains_final']},
+        'loop_rate_hz': {'miac': m['loop_rate_hz'], 'fixed': f['loop_rate_hz']},
+    }

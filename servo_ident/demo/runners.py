@@ -1,0 +1,322 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The demo's runners: the three nodes in this process, or as three processes over DDS."""
+
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+from typing import Any, Callable, Dict, Mapping, Optional
+
+from servo_ident.demo.record import Recorder, Trace
+from servo_ident.demo.scenarios import (CHANGE_RESEND_SECONDS, DemoError, NODE_NAMES,
+                                        STALL_SECONDS, unique_domain_id)
+
+
+def _parameters(values: Mapping[str, Any]):
+    from rclpy.parameter import Parameter
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
+def _executor(context):
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    except ImportError:       # pragma: no cover - older rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+
+
+class _Progress:
+    """A tqdm bar over control cycles (or nothing)."""
+
+    def __init__(self, total: int, label: str, enabled: bool) -> None:
+        self.bar = None
+        self.done = 0
+        if enabled:
+            from tqdm import tqdm
+            self.bar = tqdm(total=total, desc=label, unit=' samples', unit_scale=True,
+                            dynamic_ncols=True, leave=True)
+
+    def update(self, done: int) -> None:
+        if self.bar is not None and done - self.done >= 200:
+            self.bar.update(done - self.done)
+            self.done = done
+
+    def close(self, done: int) -> None:
+        if self.bar is not None:
+            self.bar.update(max(done - self.done, 0))
+            self.bar.close()
+
+
+def run_in_process(label: str, params_file: os.PathLike, duration: float, change_time: float,
+                   change: Mapping[str, float], miac_overrides: Mapping[str, Any], *,
+                   progress: bool = False, context=None, executor=None,
+                   hook: Optional[Callable[[int, Dict[str, Any]], None]] = None,
+                   domain_id: Optional[int] = None, verbose: bool = True,
+                   bag: Optional[os.PathLike] = None) -> Trace:
+    """
+    Run one scenario with the three nodes in this process, lockstep; return its Trace.
+
+    ``context`` / ``executor``: an existing context and executor (the test harness); by
+    default a fresh isolated context with the EventsExecutor. ``hook(k, nodes)`` is called
+    after every executor step with the plant's sample index and the nodes by name
+    (``plant``, ``identifier``, ``miac``, ``recorder``): tests stop the identifier with it.
+    ``verbose=False`` keeps the nodes' INFO messages off stderr. ``bag``: one rosbag2 of
+    every node's output (the nodes' shared ``record`` path). The nodes are destroyed
+    before returning.
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.logging import LoggingSeverity
+    from rclpy.node import Node
+
+    from servo_ident.nodes.identifier import Identifier
+    from servo_ident.nodes.miac import Miac
+    from servo_ident.nodes.plant import Plant
+
+    own = context is None
+    if own:
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'OFF'
+        context = Context()
+        rclpy.init(context=context, domain_id=domain_id or unique_domain_id())
+        executor = _executor(context)
+    cli = ['--ros-args', '--params-file', str(params_file)]
+    record = {'record': str(bag)} if bag is not None else {}
+    nodes: Dict[str, Any] = {}
+    if not verbose:
+        for name in NODE_NAMES:
+            rclpy.logging.get_logger(name).set_level(LoggingSeverity.WARN)
+    try:
+        nodes['plant'] = Plant(context=context, cli_args=cli, parameter_overrides=_parameters(
+            {'mode': 'lockstep', **record}))
+        nodes['identifier'] = Identifier(context=context, cli_args=cli,
+                                         parameter_overrides=_parameters(record))
+        nodes['miac'] = Miac(context=context, cli_args=cli,
+                             parameter_overrides=_parameters({**miac_overrides, **record}))
+        nodes['recorder_node'] = Node('demo_recorder', context=context)
+        recorder = Recorder(nodes['recorder_node'])
+        nodes['recorder'] = recorder
+        for name in ('recorder_node', 'plant', 'identifier', 'miac'):
+            executor.add_node(nodes[name])
+        plant = nodes['plant']
+        ts = plant.stand.params.sample_time
+        n_total = int(round(duration / ts))
+        k_change = int(round(change_time / ts)) if change else None
+        bar = _Progress(n_total, label, progress)
+        last_k, last_wall = -1, time.monotonic()
+        changed = False
+        while plant.stand.k <= n_total:
+            executor.spin_once(timeout_sec=0.05)
+            k = plant.stand.k
+            if k_change is not None and not changed and k >= k_change:
+                results = plant.set_parameters(_parameters(change))
+                bad = [r.reason for r in results if not r.successful]
+                if bad:
+                    raise DemoError(f'plant change {dict(change)} refused: {bad[0]}')
+                changed = True
+            if hook is not None:
+                hook(k, nodes)
+            if k != last_k:
+                last_k, last_wall = k, time.monotonic()
+                bar.update(len(recorder.rows))
+            elif time.monotonic() - last_wall > STALL_SECONDS:
+                raise DemoError(f'{label}: the loop stalled at sample {k}')
+        if 'miac' in nodes:
+            nodes['miac'].publish_diagnostics()
+        end = time.monotonic() + 0.2
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.01)
+        bar.close(len(recorder.rows))
+        return recorder.trace(label, change_time if change else math.nan, duration)
+    finally:
+        _teardown([nodes.get(name) for name in ('miac', 'identifier', 'plant', 'recorder_node')],
+                  executor, own)
+        if own:
+            context.try_shutdown()
+        if not verbose:
+            for name in NODE_NAMES:
+                rclpy.logging.get_logger(name).set_level(LoggingSeverity.UNSET)
+
+
+def _teardown(nodes, executor, own: bool) -> None:
+    """
+    Take the nodes out of the executor, let it drain, then destroy them.
+
+    A shared executor (the tests') may still hold events of the removed nodes; they are
+    dispatched while the nodes still exist, never after their destruction.
+    """
+    nodes = [n for n in nodes if n is not None]
+    for node in nodes:
+        try:
+            executor.remove_node(node)
+        except Exception:           # already removed (a hook took the identifier out)
+            pass
+    if own:
+        executor.shutdown()
+    else:
+        for _ in range(50):
+            executor.spin_once(timeout_sec=0.0)
+    from servo_ident.nodes import common
+    common.destroy(*nodes)
+
+
+def _format_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    if isinstance(v, float):
+        return f'{v:.17e}'
+    if isinstance(v, (list, tuple)):
+        return '[' + ','.join(_format_value(x) for x in v) + ']'
+    return str(v)
+
+
+def _log_name(label: str, node: str) -> str:
+    return f'{label.lower().replace(" ", "_")}_{node}.log'
+
+
+def run_processes(label: str, params_file: os.PathLike, duration: float, change_time: float,
+                  change: Mapping[str, float], miac_overrides: Mapping[str, Any], *,
+                  progress: bool = False, log_dir: Optional[Path] = None,
+                  domain_id: Optional[int] = None, bag: Optional[os.PathLike] = None) -> Trace:
+    """
+    Run one scenario as three processes over DDS; record and change the plant from here.
+
+    The processes run on ``domain_id`` (default a fresh one) with ``LOCALHOST`` discovery;
+    their output goes to ``log_dir/<label>_<node>.log`` (``miac_plant.log``, ...). The plant
+    change is a set-parameters call to ``/plant`` when the recorded sample time reaches
+    ``change_time``. ``bag``: a directory in which each process records its output into
+    ``<bag>/<node>`` (its ``record`` parameter).
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+    from rclpy.parameter_client import AsyncParameterClient
+
+    domain = domain_id or unique_domain_id()
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    executor = _executor(context)
+    node = Node('demo_recorder', context=context)
+    recorder = Recorder(node)
+    executor.add_node(node)
+    procs: Dict[str, subprocess.Popen] = {}
+    logs = {}
+    try:
+        base = ['--ros-args', '--params-file', str(params_file)]
+        commands = {
+            'plant': base + ['-p', 'mode:=lockstep'],
+            'identifier': base,
+            'miac': base + [a for k, v in miac_overrides.items()
+                            for a in ('-p', f'{k}:={_format_value(v)}')],
+        }
+        if bag is not None:
+            Path(bag).mkdir(parents=True, exist_ok=True)
+            for name in commands:
+                commands[name] += ['-p', f'record:={Path(bag) / name}']
+
+        def start(name):
+            out = subprocess.DEVNULL
+            if log_dir is not None:
+                log_dir.mkdir(parents=True, exist_ok=True)
+                logs[name] = open(log_dir / _log_name(label, name), 'w')
+                out = logs[name]
+            procs[name] = subprocess.Popen(
+                [sys.executable, '-m', f'servo_ident.nodes.{name}'] + commands[name],
+                env=env, stdout=out, stderr=subprocess.STDOUT)
+
+        # identifier and MIAC first; the plant (which starts the lockstep loop as soon as it
+        # sees them) only once this recorder has discovered their outputs and heard their
+        # first /diagnostics (both send one a wall second while idle): seeing a publisher
+        # does not mean it has matched this reader yet, and a reader matched late misses
+        # the first samples (or, in a short run, all of them)
+        start('identifier')
+        start('miac')
+        end = time.monotonic() + STALL_SECONDS
+        while not (node.count_publishers('/servo/miac/state') > 0
+                   and node.count_publishers('/servo/ident/theta') > 0
+                   and 'identifier: estimator' in recorder.statuses
+                   and 'miac: controller' in recorder.statuses):
+            executor.spin_once(timeout_sec=0.05)
+            for name, proc in procs.items():
+                if proc.poll() is not None:
+                    raise DemoError(f'{label}: the {name} process exited with status '
+                                    f'{proc.returncode} at start-up')
+            if time.monotonic() > end:
+                raise DemoError(f'{label}: identifier and MIAC not discovered within '
+                                f'{STALL_SECONDS:g} s')
+        start('plant')
+        client = AsyncParameterClient(node, 'plant')
+        bar = _Progress(int(round(duration / 1e-3)), label, progress)
+        future = None
+        sent = 0.0
+        started = time.monotonic()
+        last_n, last_wall = 0, started
+        while recorder.time < duration - 1e-9:
+            executor.spin_once(timeout_sec=0.05)
+            for name, proc in procs.items():
+                if proc.poll() is not None:
+                    raise DemoError(f'{label}: the {name} process exited with status '
+                                    f'{proc.returncode}'
+                                    + (f' (see {log_dir / _log_name(label, name)})'
+                                       if log_dir else ''))
+            if change and recorder.time >= change_time and (
+                    future is None and client.services_are_ready()
+                    or future is not None and not future.done()
+                    and time.monotonic() - sent > CHANGE_RESEND_SECONDS):
+                # (re)send only to a discovered service: a request sent before the plant's
+                # parameter service is matched is lost, and the change is idempotent
+                future = client.set_parameters(_parameters(change))
+                sent = time.monotonic()
+            n = len(recorder.rows)
+            if n != last_n:
+                last_n, last_wall = n, time.monotonic()
+                bar.update(n)
+            elif time.monotonic() - last_wall > STALL_SECONDS + (30.0 if n == 0 else 0.0):
+                raise DemoError(f'{label}: no control cycle for {STALL_SECONDS:g} s '
+                                f'(recorded {n})')
+        if future is not None:
+            end = time.monotonic() + 10.0
+            while not future.done() and time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.05)
+            result = future.result() if future.done() else None
+            if result is None or not all(r.successful for r in result.results):
+                raise DemoError(f'{label}: the plant change {dict(change)} was not applied')
+        end = time.monotonic() + 1.0   # a last diagnostics message
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        bar.close(len(recorder.rows))
+        return recorder.trace(label, change_time if change else math.nan, duration)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in procs.values():
+            try:
+                proc.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        for f in logs.values():
+            f.close()
+        executor.shutdown()
+        node.destroy_node()
+        context.try_shutdown()
