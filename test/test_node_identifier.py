@@ -21,6 +21,7 @@ oracle for what the node must publish.
 """
 
 import json
+import math
 import os
 from pathlib import Path
 import subprocess
@@ -342,7 +343,9 @@ def test_parameters_refused_with_a_reason(ros):
         ([Parameter('lambda', value=0.0)], 'lambda: must be > 0'),
         ([Parameter('method', value='lms')], 'method must be one of'),
         ([Parameter('theta0', value=[0.1, 0.2])], 'theta0 has 2 elements but na + nb = 6'),
-        ([Parameter('theta0', value=['a'])], 'theta0: must be a list of finite numbers'),
+        ([Parameter('theta0', value=['a'])], "expected 'Type.DOUBLE_ARRAY'"),  # typed
+        ([Parameter('theta0', value=[0.0] * 5 + [math.nan])],
+         'theta0: must be a list of finite numbers'),
         ([Parameter('method', value='window'), Parameter('trace_max', value=100.0)],
          'trace_max does not apply'),
         ([Parameter('method', value='window'), Parameter('window_length', value=3)],

@@ -381,3 +381,73 @@ def destroy(*nodes: Node) -> None:
 def one_line(exc: BaseException) -> str:
     """Return an exception's message on one line."""
     return ' '.join(str(exc).split()) or type(exc).__name__
+
+
+@dataclass(frozen=True)
+class TypedArraySpec(ParamSpec):
+    """
+    An array ParamSpec declared with a static type, so that it has one even when empty.
+
+    ``array_type`` is ``Parameter.Type.DOUBLE_ARRAY`` or ``INTEGER_ARRAY``: ``ros2 param
+    describe`` shows it, ``ros2 param get`` prints a typed value and a dumped ``[]`` loads
+    back (see :func:`configure_typed` and :func:`coerce_typed_arrays`).
+    """
+
+    array_type: Parameter.Type = Parameter.Type.DOUBLE_ARRAY
+
+
+def configure_typed(node: Node, specs: Sequence[ParamSpec],
+                    cross_check: Callable[[Mapping[str, Any]], Optional[str]],
+                    config_problem: Callable[[Mapping[str, Any]], Optional[str]]) -> dict:
+    """
+    Like :func:`configure`, declaring each :class:`TypedArraySpec` with its static type.
+
+    An override of ``[]`` (a params file, a dump) arrives untyped; such a parameter is set to
+    its typed default. A pre-set callback (:func:`coerce_typed_arrays`) types later sets.
+    """
+    node.add_on_set_parameters_callback(on_set_validator(specs, cross_check=cross_check))
+    typed = {s.name: s for s in specs if isinstance(s, TypedArraySpec)}
+    for spec in specs:
+        if spec.name not in typed:
+            node.declare_parameter(spec.name, spec.default, spec.descriptor())
+            continue
+        param = node.declare_parameter(spec.name, spec.array_type, spec.descriptor())
+        if param.type_ == Parameter.Type.NOT_SET:
+            result = node.set_parameters([Parameter(spec.name, spec.array_type,
+                                                    list(spec.default))])[0]
+            if not result.successful:
+                raise ValueError(result.reason)
+    node.add_pre_set_parameters_callback(lambda params: coerce_typed_arrays(typed, params))
+    cfg = values(node, specs)
+    problem = config_problem(cfg)
+    if problem:
+        raise ValueError(problem)
+    return cfg
+
+
+def coerce_typed_arrays(typed: Mapping[str, 'TypedArraySpec'],
+                        params: Sequence[Parameter]) -> list:
+    """
+    Return ``params`` with an empty array (of any type) given the typed array's type.
+
+    ``ros2 param set x "[]"`` and ``ros2 param load`` send ``[]`` as a bool or byte array;
+    integers for a double array become doubles. Anything else is left for the type check.
+    """
+    out = []
+    for p in params:
+        spec = typed.get(p.name)
+        if spec is not None and p.type_ != spec.array_type:
+            value = [] if p.value is None or isinstance(p.value, (str, bytes)) else p.value
+            if p.type_ == Parameter.Type.NOT_SET or (
+                    len(value) == 0 and p.type_ in _ARRAY_TYPES):
+                p = Parameter(p.name, spec.array_type, [])
+            elif (spec.array_type == Parameter.Type.DOUBLE_ARRAY
+                  and p.type_ == Parameter.Type.INTEGER_ARRAY):
+                p = Parameter(p.name, spec.array_type, [float(v) for v in value])
+        out.append(p)
+    return out
+
+
+_ARRAY_TYPES = (Parameter.Type.BOOL_ARRAY, Parameter.Type.BYTE_ARRAY,
+                Parameter.Type.INTEGER_ARRAY, Parameter.Type.DOUBLE_ARRAY,
+                Parameter.Type.STRING_ARRAY)
