@@ -35,6 +35,8 @@ identifier:
     whiteness_threshold: 0.05 # largest fraction of lags outside the 99 % bounds = white
     excitation_memory: 1000   # memory (samples) of the weighted regressor information
     excitation_threshold: 0.0 # warn when its smallest eigenvalue is below; 0 = no verdict
+    error_fast: 50            # memory (samples) of the recent a-priori error power ...
+    error_slow: 2000          # ... and of the long-run one: error_trend = recent / long-run
     orders: []                # order bank, e.g. [1, 2, 3, 4]; [] = off
     # --- input streams -----------------------------------------------------------------
     u_joint: valve            # joint of u in /servo/applied_command ('' = first entry)

@@ -38,6 +38,8 @@ from scipy.signal import lfilter
 from sensor_msgs.msg import JointState
 
 from servo_ident.estimation import ArxStructure, make_estimator
+from servo_ident.loop.estimate import from_fields
+from servo_ident.loop.identifier import IdentifierCore
 from servo_ident.nodes import common
 from servo_ident.nodes.identifier import Identifier
 from servo_ident.state_file import load_state, save_state
@@ -116,6 +118,8 @@ class Rig:
         self.probe.create_subscription(Int32, '/servo/ident/best_order',
                                        lambda m: self.best.append(m.data), mon)
         self.probe.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, mon)
+        self.model = []
+        self.probe.create_subscription(JointState, '/servo/ident/model', self.model.append, mon)
         assert ros.wait_for_subscribers(self.pub_u) and ros.wait_for_subscribers(self.pub_y)
         theta_pub = self.node._pub_theta
         assert ros.spin_until(lambda: theta_pub.get_subscription_count() >= 1)
@@ -200,6 +204,77 @@ def test_converges_to_the_known_arx3_and_equals_the_offline_estimator(ros, metho
     else:
         assert np.max(np.abs(theta[-1] - THETA)) < 0.005
         assert e_rms < 1.1 * SIGMA
+
+
+def test_model_message_round_trips_and_equals_the_core_on_the_same_samples(ros):
+    n = 700
+    u, y = arx_record(n, seed=11)
+    rig = Rig(ros, diagnostics_period=0.1, whiteness_window=200, whiteness_lags=10)
+    rig.feed(messages(u, y))
+    rig.settle(n - 3)
+    assert ros.spin_until(lambda: len(rig.model) >= n - 3)
+    core = IdentifierCore(rig.node.core.config)          # the same settings, no ROS
+    steps = []
+    for i in range(n):
+        steps += [*core.offer_u(T0 + i * T, u[i]), *core.offer_y(T0 + i * T, y[i])]
+    assert len(rig.model) == len(steps) == n - 3
+    for msg, step, theta_msg in zip(rig.model, steps, rig.theta):
+        est, reason = from_fields(common.stamp_to_ns(msg.header.stamp), msg.name,
+                                  msg.position)
+        assert reason == ''
+        ref = step.estimate
+        assert est.stamp_ns == ref.stamp_ns
+        assert (est.na, est.nb, est.delay) == (3, 3, 0)
+        assert_array_equal(est.theta, ref.theta)
+        assert_array_equal(est.theta, theta_msg.data)
+        assert_array_equal(np.array(est.health()), np.array(ref.health()))  # NaN == NaN
+    assert [common.stamp_to_ns(m.header.stamp) for m in rig.model] == [
+        T0 + t * T for t in range(3, n)]
+    last, _ = from_fields(0, rig.model[-1].name, rig.model[-1].position)
+    assert last.excitation > 0.0 and 0.0 < last.white_fraction <= 1.0
+    assert 0.0 < last.error_trend < 3.0 and last.trace_p > 0.0
+    # diagnostics on sample time: one per 100 sample periods after the first pair
+    stamps = [common.stamp_to_ns(a.header.stamp) for a in rig.diag]
+    assert stamps[:6] == [T0 + k * 100 * T for k in range(1, 7)]
+
+
+def test_array_parameters_are_typed_even_when_empty(ros):
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.srv import SetParameters
+    rig = Rig(ros)                          # the shipped YAML says theta0: [], orders: []
+    node = rig.node
+    for name, kind in (('theta0', Parameter.Type.DOUBLE_ARRAY),
+                       ('orders', Parameter.Type.INTEGER_ARRAY)):
+        assert node.describe_parameter(name).type == kind.value
+        assert not node.describe_parameter(name).dynamic_typing
+        param = node.get_parameter(name)
+        assert param.type_ == kind and list(param.value) == []
+    theta0 = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]
+    assert node.set_parameters([Parameter('theta0', value=theta0)])[0].successful
+    assert list(node.get_parameter('theta0').value) == theta0
+    assert_array_equal(node.estimator.theta, theta0)             # re-initialised from it
+    # an untyped empty list (a byte array in rclpy) sets the typed empty array
+    assert node.set_parameters([Parameter('theta0', value=[])])[0].successful
+    assert node.get_parameter('theta0').type_ == Parameter.Type.DOUBLE_ARRAY
+    assert list(node.get_parameter('theta0').value) == []
+    assert_array_equal(node.estimator.theta, np.zeros(6))
+    # integers for theta0 are taken as doubles
+    assert node.set_parameters([Parameter('theta0', value=[0, 0, 0, 0, 0, 1])])[0].successful
+    assert list(node.get_parameter('theta0').value) == [0.0] * 5 + [1.0]
+    assert node.get_parameter('theta0').type_ == Parameter.Type.DOUBLE_ARRAY
+    assert node.set_parameters([Parameter('orders', value=[2, 3])])[0].successful
+    assert node.bank is not None and node.bank.orders == (2, 3)
+    # `ros2 param set /identifier orders "[]"` sends an empty bool array over the service
+    request = SetParameters.Request(parameters=[ParameterMsg(
+        name='orders', value=ParameterValue(type=ParameterType.PARAMETER_BOOL_ARRAY))])
+    result = rig.call(SetParameters, '/identifier/set_parameters', request).results[0]
+    assert result.successful, result.reason
+    assert node.get_parameter('orders').type_ == Parameter.Type.INTEGER_ARRAY
+    assert node.bank is None
+    # a wrongly typed non-empty array is refused with a reason
+    result = node.set_parameters([Parameter('orders', value=[2.0, 3.0])])[0]
+    assert not result.successful and 'INTEGER_ARRAY' in result.reason
 
 
 def reconvergence(errors, k_jump, window=100, level=2.0 * SIGMA):

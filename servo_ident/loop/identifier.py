@@ -51,7 +51,7 @@ saves, a diagnostics fallback while no samples come) belongs to the caller.
 from dataclasses import dataclass, field
 import math
 import os
-from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from servo_ident.estimation.adf import ADF_FORMULAS, ADF_ORDERS
 from servo_ident.estimation.base import Estimator
@@ -325,20 +325,21 @@ class IdentifierCore:
 
     # -- samples -------------------------------------------------------------------------
 
-    def offer_u(self, stamp_ns: int, u: float) -> List[Step]:
+    def offer_u(self, stamp_ns: int, u: float) -> Sequence[Step]:
         """Add one input sample; return the updates it completed (stamp order)."""
         self._pairer.add_u(stamp_ns, u)
         return self._take_steps()
 
-    def offer_y(self, stamp_ns: int, y: float) -> List[Step]:
+    def offer_y(self, stamp_ns: int, y: float) -> Sequence[Step]:
         """Add one output sample; return the updates it completed (stamp order)."""
         self._pairer.add_y(stamp_ns, y)
         return self._take_steps()
 
-    def _take_steps(self) -> List[Step]:
+    def _take_steps(self) -> Sequence[Step]:
         steps = self._steps
-        if steps:
-            self._steps = []
+        if not steps:
+            return ()
+        self._steps = []
         return steps
 
     @property
