@@ -99,6 +99,41 @@ Log = Callable[[str, str], None]
 
 
 # ------------------------------------------------------------------------ configuration
+def _positive(v: float) -> Optional[str]:
+    return None if v > 0.0 else f'must be > 0, got {v}'
+
+
+def _numbers(v: Any) -> Optional[str]:
+    if v is None:
+        return None
+    if isinstance(v, (str, bytes)) or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+            for x in v):
+        return f'must be a list of finite numbers (empty = zeros), got {v!r}'
+    return None
+
+
+def _orders(v: Any) -> Optional[str]:
+    if v is None:
+        return None
+    if isinstance(v, (str, bytes)) or not all(
+            isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= 20 for x in v):
+        return f'must be a list of integers in [1, 20] (empty = off), got {v!r}'
+    if len(set(v)) != len(v):
+        return f'must not repeat an order, got {list(v)}'
+    return None
+
+
+def _gamma(v: float) -> Optional[str]:
+    return None if 0.0 < v < 2.0 else f'must be in (0, 2), got {v}'
+
+
+#: Value checks beyond type and range (the node's parameter descriptors hold the ranges).
+VALUE_CHECKS = {'lambda': _positive, 'lambda0': _positive, 'lambda_init': _positive,
+                'rho': _positive, 'r2': _positive, 'p0': _positive, 'gamma': _gamma,
+                'theta0': _numbers, 'orders': _orders}
+
+
 def structure_of(cfg: Mapping[str, Any]) -> ArxStructure:
     """Return the ARX structure of a configuration (na / nb of 0 mean ``order``)."""
     return ArxStructure(na=cfg['na'] or cfg['order'], nb=cfg['nb'] or cfg['order'],
@@ -161,6 +196,10 @@ def config_problem(cfg: Mapping[str, Any]) -> Optional[str]:
     for name, choices in CHOICES.items():
         if cfg[name] not in choices:
             return f'{name} must be one of {", ".join(choices)}, got {cfg[name]!r}'
+    for name, check in VALUE_CHECKS.items():
+        reason = check(cfg[name])
+        if reason:
+            return f'{name}: {reason}'
     if cfg['whiteness_window'] <= 4 * cfg['whiteness_lags']:
         return (f'whiteness_window ({cfg["whiteness_window"]}) must be > 4 whiteness_lags '
                 f'({4 * cfg["whiteness_lags"]}) for the whiteness test')

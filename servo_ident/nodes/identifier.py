@@ -18,33 +18,26 @@ The ``identifier`` node: on-line ARX identification of the servo drive, over ROS
     ros2 run servo_ident identifier --ros-args --params-file config/identifier.yaml
 
 A thin adapter over :class:`servo_ident.loop.identifier.IdentifierCore` (pairing, estimator,
-health, order bank, state file; docs/design.md). Subscribes (sensor_msgs/JointState,
-reliable, depth 50; joint and field are parameters):
+health, order bank, state file). Subscribes (sensor_msgs/JointState, reliable, depth 50):
+``/servo/applied_command`` (u: joint ``u_joint``, field ``u_field``) and
+``/servo/joint_states`` (y: ``y_joint``, ``y_field``). Publishes (reliable, depth 10) for
+each update:
 
-- ``/servo/applied_command``  the input u (joint ``u_joint``, field ``u_field``)
-- ``/servo/joint_states``     the output y (joint ``y_joint``, field ``y_field``)
+- ``/servo/ident/model``  sensor_msgs/JointState, the model-and-health contract of
+  :mod:`servo_ident.loop.estimate` (``header.stamp`` = the newest (u, y) sample used)
+- ``/servo/ident/theta``  std_msgs/Float64MultiArray ``[a1..a_na, b1..b_nb]``, named by
+  ``layout.dim[0].label`` (``'a1,a2,a3,b1,b2,b3'``)
+- ``/servo/ident/lambda`` and ``/servo/ident/error`` (std_msgs/Float64): the forgetting
+  factor and the a-priori prediction error
 
-Publishes (reliable, depth 10), for each update:
-
-- ``/servo/ident/model``       sensor_msgs/JointState: the model-and-health contract of
-  :mod:`servo_ident.loop.estimate` (names ``a1.., b1.., delay, lambda, trace_p, excitation,
-  white_fraction, error_trend``; ``header.stamp`` = the stamp of the newest (u, y) sample
-  the update used)
-- ``/servo/ident/theta``       std_msgs/Float64MultiArray ``[a1..a_na, b1..b_nb]``;
-  ``layout.dim[0].label`` names the elements (``'a1,a2,a3,b1,b2,b3'``)
-- ``/servo/ident/lambda``      std_msgs/Float64, forgetting factor of the update
-- ``/servo/ident/error``       std_msgs/Float64, a-priori prediction error
-
-and, every ``diagnostics_period`` seconds of sample time (once a wall second while no samples
-come): ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) and ``/servo/ident/best_order``
-(std_msgs/Int32, only with ``orders`` set).
+and every ``diagnostics_period`` of sample time (once a wall second while no samples come)
+``/diagnostics`` and, with ``orders`` set, ``/servo/ident/best_order`` (std_msgs/Int32).
 
 Services: ``~/reset`` (std_srvs/Trigger: back to theta0/P0) and ``~/enable``
 (std_srvs/SetBool: false freezes adaptation, the node keeps predicting; it sets ``enabled``).
 """
 
 import array
-import math
 from typing import Any, Mapping, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -55,10 +48,7 @@ from sensor_msgs.msg import JointState
 
 from servo_ident import recording
 from servo_ident.estimation.adf import ADF_FORMULAS, ADF_ORDERS
-from servo_ident.estimation.base import Estimator
 from servo_ident.estimation.methods import METHODS
-from servo_ident.estimation.order_bank import OrderBank
-from servo_ident.estimation.pairing import StampPairer
 from servo_ident.loop import estimate as model
 from servo_ident.loop.identifier import config_problem, DEFAULTS, IdentifierCore, Report, Step
 from servo_ident.nodes import common
@@ -67,36 +57,6 @@ from std_msgs.msg import Float64, Float64MultiArray, Int32, MultiArrayDimension
 from std_srvs.srv import SetBool, Trigger
 
 FIELDS = ('position', 'velocity', 'effort')
-
-
-def _positive(v: float) -> Optional[str]:
-    return None if v > 0.0 else f'must be > 0, got {v}'
-
-
-def _numbers(v: Any) -> Optional[str]:
-    if v is None:
-        return None
-    if isinstance(v, (str, bytes)) or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-            for x in v):
-        return f'must be a list of finite numbers (empty = zeros), got {v!r}'
-    return None
-
-
-def _orders(v: Any) -> Optional[str]:
-    if v is None:
-        return None
-    if isinstance(v, (str, bytes)) or not all(
-            isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= 20 for x in v):
-        return f'must be a list of integers in [1, 20] (empty = off), got {v!r}'
-    if len(set(v)) != len(v):
-        return f'must not repeat an order, got {list(v)}'
-    return None
-
-
-def _gamma(v: float) -> Optional[str]:
-    return None if 0.0 < v < 2.0 else f'must be in (0, 2), got {v}'
-
 
 Spec = common.ParamSpec
 SPECS = (
@@ -108,26 +68,23 @@ SPECS = (
          "forgetting, wrls = the paper's time-varying factor, awrls = adaptive directional "
          "forgetting (the paper's AWRLS), kalman = random-walk Kalman filter, ngrad = "
          'normalised gradient, window = fixed-window least squares.', choices=METHODS),
-    Spec('lambda', 1.0, 'rls: constant forgetting factor lambda in (0, 1].', 0.0, 1.0,
-         check=_positive),
-    Spec('lambda0', 0.99, 'wrls: lambda_t = lambda0 lambda_{t-1} + (1 - lambda0).', 0.0, 1.0,
-         check=_positive),
-    Spec('lambda_init', 0.95, 'wrls: starting factor lambda_0.', 0.0, 1.0, check=_positive),
+    Spec('lambda', 1.0, 'rls: constant forgetting factor lambda in (0, 1].', 0.0, 1.0),
+    Spec('lambda0', 0.99, 'wrls: lambda_t = lambda0 lambda_{t-1} + (1 - lambda0).', 0.0, 1.0),
+    Spec('lambda_init', 0.95, 'wrls: starting factor lambda_0.', 0.0, 1.0),
     Spec('rho', 0.99, 'awrls: constant rho of kappa = (1 + rho) ln(1 + xi), near 1.', 0.0,
-         10.0, check=_positive),
+         10.0),
     Spec('adf_order', 'delayed', 'awrls: order of the forgetting update; delayed = the '
          "paper's eq. (6), current = Kulhavy's original.", choices=ADF_ORDERS),
     Spec('adf_formula', 'book', "awrls: factor formula; book = Bobal et al.'s listing, "
          "kulhavy = Kulhavy's thesis form.", choices=ADF_FORMULAS),
     Spec('q', 1e-6, 'kalman: random-walk variance of each parameter per sample.', 0.0, 1e3),
-    Spec('r2', 1.0, 'kalman: measurement noise variance.', 0.0, 1e12, check=_positive),
-    Spec('gamma', 0.5, 'ngrad: step size in (0, 2).', 0.0, 2.0, check=_gamma),
+    Spec('r2', 1.0, 'kalman: measurement noise variance.', 0.0, 1e12),
+    Spec('gamma', 0.5, 'ngrad: step size in (0, 2).', 0.0, 2.0),
     Spec('window_length', 200, 'window: number of samples of the least-squares window '
          '(>= na + nb).', 1, 1_000_000),
-    Spec('p0', 1e6, 'Initial covariance P0 = p0 I (> 0; 1e3 to 1e9 typical).', 0.0, 1e15,
-         check=_positive),
+    Spec('p0', 1e6, 'Initial covariance P0 = p0 I (> 0; 1e3 to 1e9 typical).', 0.0, 1e15),
     common.TypedArraySpec('theta0', [], 'Initial estimate [a1..a_na, b1..b_nb] (na + nb '
-                          'doubles); empty = zeros.', check=_numbers,
+                          'doubles); empty = zeros.',
                           array_type=Parameter.Type.DOUBLE_ARRAY),
     Spec('trace_max', 0.0, 'Bound on trace(P): P is scaled down when it grows beyond it '
          '(anti wind-up); 0 = off. Not for ngrad / window.', 0.0, 1e15),
@@ -141,13 +98,13 @@ SPECS = (
          'for a white verdict.', 0.0, 0.99),
     Spec('excitation_memory', 1000, 'Memory in samples of the weighted regressor '
          'information matrix behind the excitation measure.', 2, 10_000_000),
+    Spec('excitation_threshold', 0.0, 'Smallest eigenvalue of that matrix below which the '
+         "diagnostics warn of poor excitation (in the units of z z'); 0 = no verdict.",
+         0.0, 1e12),
     Spec('error_fast', 50, 'Memory in samples of the recent a-priori error power of '
          'error_trend (recent over long-run power, on /servo/ident/model).', 1, 1_000_000),
     Spec('error_slow', 2000, 'Memory in samples of the long-run error power of error_trend '
          '(> error_fast).', 2, 10_000_000),
-    Spec('excitation_threshold', 0.0, 'Smallest eigenvalue of that matrix below which the '
-         "diagnostics warn of poor excitation (in the units of z z'); 0 = no verdict.",
-         0.0, 1e12),
     Spec('state_file', '', 'JSON file of the estimator state: restored at start-up when it '
          'matches the structure and method, saved atomically every state_save_period and '
          'at shutdown; empty = off.', read_only=True),
@@ -156,7 +113,7 @@ SPECS = (
     common.TypedArraySpec('orders', [], 'Order bank: one estimator per order n (ARX(n, n, '
                           'delay), same method) on the same stream, best order by AIC and '
                           'whiteness on /diagnostics and ~best_order; empty = off.',
-                          check=_orders, array_type=Parameter.Type.INTEGER_ARRAY),
+                          array_type=Parameter.Type.INTEGER_ARRAY),
     Spec('sample_time', 0.001, 'Sample period of the stamps in seconds, for gap detection '
          'and reordering; 0 = off (pairs used in completion order).', 0.0, 10.0),
     Spec('buffer', 50, 'Reorder window in sample periods: how late a sample may arrive and '
@@ -223,10 +180,11 @@ class Identifier(Node):
         self._pub_best = self.create_publisher(Int32, '/servo/ident/best_order',
                                                common.MONITOR_QOS)
         self._pub_diag = publisher(DiagnosticArray, '/diagnostics', common.DIAGNOSTICS_QOS)
-        self.create_subscription(JointState, '/servo/applied_command', self._on_u,
-                                 common.SAMPLE_QOS)
-        self.create_subscription(JointState, '/servo/joint_states', self._on_y,
-                                 common.SAMPLE_QOS)
+        core = self._core
+        self.create_subscription(JointState, '/servo/applied_command', lambda m: self._on_sample(
+            m, self._u_sel, core.offer_u), common.SAMPLE_QOS)
+        self.create_subscription(JointState, '/servo/joint_states', lambda m: self._on_sample(
+            m, self._y_sel, core.offer_y), common.SAMPLE_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -239,35 +197,13 @@ class Identifier(Node):
 
     # -- read-only views (tests, benchmarks, an embedding application) ------------------
 
-    @property
-    def core(self) -> IdentifierCore:
-        """Return the ROS-free core that does the work."""
-        return self._core
-
-    @property
-    def estimator(self) -> Estimator:
-        """Return the running estimator."""
-        return self._core.estimator
-
-    @property
-    def bank(self) -> Optional[OrderBank]:
-        """Return the order bank, or None when ``orders`` is empty."""
-        return self._core.bank
-
-    @property
-    def pairer(self) -> StampPairer:
-        """Return the stamp pairer, whose counters /diagnostics reports."""
-        return self._core.pairer
-
-    @property
-    def n_received(self) -> int:
-        """Return how many u and y messages have arrived."""
-        return self._n_received
-
-    @property
-    def n_nonfinite(self) -> int:
-        """Return how many pairs were dropped for a non-finite u or y."""
-        return self._core.n_nonfinite
+    core = property(lambda self: self._core, doc='The ROS-free core that does the work.')
+    estimator = property(lambda self: self._core.estimator, doc='The running estimator.')
+    bank = property(lambda self: self._core.bank, doc='The order bank (None: orders empty).')
+    pairer = property(lambda self: self._core.pairer, doc='The stamp pairer.')
+    n_received = property(lambda self: self._n_received, doc='u and y messages received.')
+    n_nonfinite = property(lambda self: self._core.n_nonfinite,
+                           doc='Pairs dropped for a non-finite u or y.')
 
     # -- parameters ----------------------------------------------------------------------
 
@@ -311,21 +247,13 @@ class Identifier(Node):
             return None
         return values[idx]
 
-    def _on_u(self, msg: JointState) -> None:
+    def _on_sample(self, msg: JointState, sel: list, offer) -> None:
         self._n_received += 1
-        v = self._value(msg, self._u_sel)
+        v = self._value(msg, sel)
         if v is None:
             self.n_malformed += 1
             return
-        self._publish(self._core.offer_u(common.stamp_to_ns(msg.header.stamp), v))
-
-    def _on_y(self, msg: JointState) -> None:
-        self._n_received += 1
-        v = self._value(msg, self._y_sel)
-        if v is None:
-            self.n_malformed += 1
-            return
-        self._publish(self._core.offer_y(common.stamp_to_ns(msg.header.stamp), v))
+        self._publish(offer(common.stamp_to_ns(msg.header.stamp), v))
 
     def _publish(self, steps: list) -> None:
         """Publish each update of the core, then the reports that fell due on sample time."""
