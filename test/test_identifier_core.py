@@ -51,7 +51,7 @@ def regressor(u, y, t, na=3, nb=3, d=0):
 
 
 def weighted_ls(u, y, ts, lam, p0, na=3, nb=3):
-    """Closed form of RLS with forgetting lam from P0 = p0 I, theta0 = 0 over targets ts."""
+    """Return the closed form of RLS with forgetting lam, P0 = p0 I, theta0 = 0, targets ts."""
     n = na + nb
     k = len(ts)
     w = lam ** np.arange(k - 1, -1, -1)
@@ -62,7 +62,7 @@ def weighted_ls(u, y, ts, lam, p0, na=3, nb=3):
 
 
 def plain_rls(u, y, ts, lam, p0, n=6):
-    """The textbook RLS recursion; returns (thetas, a-priori errors) after each target."""
+    """Run the textbook RLS recursion; return (thetas, a-priori errors) after each target."""
     theta, P = np.zeros(n), p0 * np.eye(n)
     thetas, errors = [], []
     for t in ts:
@@ -173,7 +173,7 @@ def test_non_finite_samples_are_dropped_counted_and_leave_theta_alone():
 
 
 def ewma(p, m):
-    """Closed form of M_t = M_{t-1} + max(1/m, 1/t) (p_t - M_{t-1}), M_0 = 0, for all t."""
+    """Return M_t = M_{t-1} + max(1/m, 1/t) (p_t - M_{t-1}), M_0 = 0, in closed form."""
     p = np.asarray(p)
     out = np.empty(len(p))
     k = min(m, len(p))
@@ -277,8 +277,9 @@ def test_freeze_keeps_theta_and_still_predicts_and_reset_goes_back_to_theta0():
     core = IdentifierCore({'method': 'rls', 'p0': 1e4})
     feed(core, u[:150], y[:150])
     theta = core.estimator.theta.copy()
-    assert core.reconfigure({'enabled': False}) is None
+    core.enable(False)
     steps = feed(core, u[150:200], y[150:200], first=150)
+    assert core.estimator.frozen and core.report().statuses[0].message.endswith('frozen')
     assert_array_equal(thetas_of(steps), np.tile(theta, (50, 1)))
     assert_allclose([s.error for s in steps],
                     [y[t] - regressor(u, y, t) @ theta for t in range(150, 200)], atol=1e-12)

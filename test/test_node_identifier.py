@@ -233,9 +233,12 @@ def test_model_message_round_trips_and_equals_the_core_on_the_same_samples(ros):
     last, _ = from_fields(0, rig.model[-1].name, rig.model[-1].position)
     assert last.excitation > 0.0 and 0.0 < last.white_fraction <= 1.0
     assert 0.0 < last.error_trend < 3.0 and last.trace_p > 0.0
-    # diagnostics on sample time: one per 100 sample periods after the first pair
+    # diagnostics on sample time: one per 100 sample periods after the first pair (a
+    # wall-time fallback, only while no samples come, carries another stamp or repeats one)
     stamps = [common.stamp_to_ns(a.header.stamp) for a in rig.diag]
-    assert stamps[:6] == [T0 + k * 100 * T for k in range(1, 7)]
+    on_grid = [s for s in stamps if s >= T0 and (s - T0) % (100 * T) == 0]
+    assert sorted(set(on_grid)) == [T0 + k * 100 * T for k in range(1, 7)]
+    assert on_grid == sorted(on_grid)
 
 
 def test_array_parameters_are_typed_even_when_empty(ros):

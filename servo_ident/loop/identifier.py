@@ -526,6 +526,10 @@ class IdentifierCore:
         self._make_monitors()
         self._log('info', f'reset to theta0 and P0: {self.describe()}')
 
+    def enable(self, on: bool) -> None:
+        """Adapt (True) or freeze theta and P while still predicting (False)."""
+        self.reconfigure({'enabled': bool(on)})
+
     def check(self, changes: Mapping[str, Any]) -> Optional[str]:
         """Return why ``changes`` cannot be applied, or None (nothing is changed)."""
         return config_problem({**self._cfg, **changes})
