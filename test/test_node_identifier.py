@@ -280,6 +280,29 @@ def test_array_parameters_are_typed_even_when_empty(ros):
     assert not result.successful and 'INTEGER_ARRAY' in result.reason
 
 
+def test_a_parameter_dump_loads_back(ros, tmp_path):
+    import yaml
+    rig = Rig(ros, orders=[2, 3])                      # theta0 stays [], orders is not
+    node = rig.node
+    names = sorted(node.get_parameters_by_prefix(''))
+    dumped = {n: node.get_parameter(n).value for n in names}
+    # what `ros2 param dump` writes: plain YAML lists for the arrays
+    text = yaml.safe_dump({'identifier': {'ros__parameters': {
+        n: list(v) if not isinstance(v, (str, bool, int, float)) else v
+        for n, v in dumped.items()}}})
+    path = tmp_path / 'dump.yaml'
+    path.write_text(text)
+    remove(ros, node)
+    again = ros.add(Identifier, cli_args=['--ros-args', '--params-file', str(path)])
+    for n in names:
+        p = again.get_parameter(n)
+        assert p.type_ == node.get_parameter(n).type_, n
+        value = p.value if isinstance(p.value, (str, bool, int, float)) else list(p.value)
+        assert value == (dumped[n] if isinstance(dumped[n], (str, bool, int, float))
+                         else list(dumped[n])), n
+    assert again.bank.orders == (2, 3) and again.get_parameter('theta0').value == []
+
+
 def reconvergence(errors, k_jump, window=100, level=2.0 * SIGMA):
     """Return samples after the jump until the moving RMS of e stays below ``level``."""
     e2 = np.square(errors)
@@ -619,6 +642,7 @@ def test_order_bank_publishes_order_3_for_an_arx3_system(ros):
     ('lambda: 1.5', ['lambda', 'out of range']),
     ('theta0: [0.1, 0.2]', ['theta0 has 2 elements but na + nb = 6']),
     ('method: lms', ['method must be one of']),
+    ('theta0: [0, 0, 0, 0, 0, 1]', ['theta0', 'DOUBLE_ARRAY']),  # a typed array wants doubles
 ])
 def test_invalid_yaml_is_one_line_and_a_non_zero_exit(tmp_path, yaml_text, words):
     proc = start_with_params_file(
