@@ -74,12 +74,12 @@ from typing import Any, Callable, Dict, Tuple
 
 import numpy as np
 
+from servo_ident.loop.rtclock import clock_ns, fence, sleep_until
 from servo_ident.plant import layout as L
 from servo_ident.plant.dynamics import rod_force
 from servo_ident.plant.integrator import rk4_sample
 from servo_ident.plant.jit import SOURCE_DIGEST
 from servo_ident.plant.params import FULL_SCALE_VOLTS, PlantParams
-from servo_ident.loop.rtclock import clock_ns, fence, sleep_until
 from servo_ident.signals import Multisine, Noise, Prbs, Sine, Square, Step
 
 try:
