@@ -35,8 +35,8 @@ from servo_ident.plant.stand import TestStand
 from servo_ident.reference import ReferenceGenerator
 
 T_NS = 1_000_000
-DEMO = dict(shape='sine', offset=0.1, amplitude=0.03, frequency=0.5, dither='prbs',
-            dither_amplitude=0.02, dither_clock=0.005, seed=3)
+DEMO = {'shape': 'sine', 'offset': 0.1, 'amplitude': 0.03, 'frequency': 0.5, 'dither': 'prbs',
+        'dither_amplitude': 0.02, 'dither_clock': 0.005, 'seed': 3}
 # a plain PID, a pole-placement PID (R~ of order 1, longer Q) far too hot, so the clamp and
 # the anti-windup act, and a mild one again
 CHANGES = {0: ((10.0, -10.0), (1.0,)),

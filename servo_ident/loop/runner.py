@@ -32,6 +32,7 @@ the default policy when that is not permitted; :attr:`RealtimeRunner.scheduler` 
 
 import os
 import threading
+import time
 from typing import Any, Dict, Mapping, Optional, Sequence, Union
 
 import numpy as np
@@ -149,7 +150,7 @@ class RealtimeRunner:
             return self._next_id - 1
 
     def drain(self) -> np.ndarray:
-        """Return the records written since the last drain (``RECORD_DTYPE``, oldest first)."""
+        """Return the records written since the last call, oldest first, as ``RECORD_DTYPE``."""
         ctl = self._ctl
         write = int(ctl[rt.WRITE])
         read = int(ctl[rt.READ])
@@ -159,15 +160,24 @@ class RealtimeRunner:
 
     @property
     def counters(self) -> Dict[str, Any]:
-        """Return the loop's counters (late, skipped, overflow, taken_k, gains_id, ...)."""
+        """Return the loop's counters by name: late, skipped, overflow, taken_k, gains_id, ..."""
         out = rt.counters(self._ctl)
         out['scheduler'] = self.scheduler
         return out
 
     @property
     def state(self) -> np.ndarray:
-        """Return a copy of the plant state (consistent only while the loop is not running)."""
+        """Return a copy of the plant state: consistent only while the loop is not running."""
         return self._x.copy()
+
+    def thread_cpu_ns(self) -> Optional[int]:
+        """Return the CPU time the loop thread has used [ns], or None when it is not running."""
+        if not self.running:
+            return None
+        try:
+            return time.clock_gettime_ns(time.pthread_getcpuclockid(self._thread.ident))
+        except (AttributeError, OSError):  # the thread ended meanwhile, or no such clock
+            return None
 
     @property
     def running(self) -> bool:
