@@ -21,7 +21,9 @@ Run: ``.venv/bin/python bench/bench_loop.py [--seconds 10] [--rates 1000]
 Layouts: ``loop`` runs :class:`~servo_ident.loop.runner.RealtimeRunner` (the demo's stand,
 reference and dither, a fixed PID) while a Python thread does what the identifier and the
 redesign would do beside it (numpy solves and a pure-Python loop, holding the GIL most of
-the time) and the main thread drains the record ring every 10 ms; ``loop_idle`` is the loop
+the time) and the main thread drains the record ring every 10 ms; ``loop_gil`` adds to each
+round of that work 20 ms of compiled code that keeps the GIL (nothing in Python runs then:
+a loop that needed the GIL would miss 20 samples each time); ``loop_idle`` is the loop
 alone. In the same run, when ``cyclictest`` (rt-tests) is installed, ``cyclictest -m -p 90
 -i <period_us> -D <seconds>s -q -h 4000`` times the machine's floor beside it (without
 ``-p`` when SCHED_FIFO is refused): docs/design.md, "The real-time loop", asks for the
@@ -44,8 +46,10 @@ import threading
 import time
 from typing import List, Optional
 
+import numba
 import numpy as np
 
+from servo_ident.loop.rtclock import clock_ns
 from servo_ident.loop.runner import RealtimeRunner
 from servo_ident.plant.params import PlantParams
 from servo_ident.reference import ReferenceGenerator
@@ -54,12 +58,25 @@ WARM_UP = 0.5           # s of the run before the measured window opens
 DEMO_REFERENCE = {'shape': 'sine', 'offset': 0.1, 'amplitude': 0.03, 'frequency': 0.5,
                   'dither': 'prbs', 'dither_amplitude': 0.02, 'dither_clock': 0.005}
 HIST_US = 4000          # cyclictest histogram range [us]
+GIL_HOLD_NS = 20_000_000
+#: layout -> (Python work beside the loop, GIL hold per round of it [ns])
+LAYOUTS = {'loop': (True, 0), 'loop_gil': (True, GIL_HOLD_NS), 'loop_idle': (False, 0)}
 
 
-def python_work(stop: threading.Event, counts: List[int]) -> None:
+@numba.njit(nogil=False)
+def hold_gil(duration_ns):
+    """Spin for ``duration_ns`` in compiled code that keeps the GIL all along."""
+    end = clock_ns() + duration_ns
+    while clock_ns() < end:
+        pass
+
+
+def python_work(stop: threading.Event, counts: List[int], gil_ns: int = 0) -> None:
     """Keep the GIL busy as the identifier and the redesign would, until ``stop``."""
     rng = np.random.default_rng(0)
     while not stop.is_set():
+        if gil_ns:
+            hold_gil(gil_ns)
         a = rng.standard_normal((80, 80))
         np.linalg.solve(a @ a.T + np.eye(80), a[:, 0])
         acc = 0.0
@@ -105,15 +122,16 @@ def parse_cyclictest(text: str, period_us: int) -> Optional[dict]:
             'cpu_us_per_sample': None, 'samples': total}
 
 
-def run_loop(rate: float, seconds: float, load: bool) -> dict:
-    """Run the loop at ``rate`` for ``seconds`` (with the Python load or not); return its row."""
+def run_loop(rate: float, seconds: float, load: bool, gil_ns: int = 0) -> dict:
+    """Run the loop at ``rate`` for ``seconds`` beside the Python load or not; return its row."""
     params = PlantParams(sample_time=1.0 / rate)
     period_ns = round(1e9 / rate)
     loop = RealtimeRunner(params, seed=0, generator=ReferenceGenerator(**DEMO_REFERENCE),
                           gains=(10.0, -10.0), ring_capacity=1 << 16)
     stop = threading.Event()
     counts = [0]
-    worker = threading.Thread(target=python_work, args=(stop, counts), daemon=True)
+    hold_gil(0)
+    worker = threading.Thread(target=python_work, args=(stop, counts, gil_ns), daemon=True)
     if load:
         worker.start()
     loop.start()
@@ -184,14 +202,14 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
     parser.add_argument('--seconds', type=float, default=10.0)
     parser.add_argument('--rates', default='1000', help='comma-separated sample rates [Hz]')
-    parser.add_argument('--layouts', default='loop,loop_idle',
-                        help='comma-separated: loop (with Python work), loop_idle')
+    parser.add_argument('--layouts', default='loop,loop_gil,loop_idle',
+                        help=f'comma-separated, of {", ".join(LAYOUTS)}')
     parser.add_argument('--no-cyclictest', action='store_true')
     parser.add_argument('--json', help='write the rows to this file')
     args = parser.parse_args()
     layouts = [s for s in args.layouts.split(',') if s]
     for layout in layouts:
-        if layout not in ('loop', 'loop_idle'):
+        if layout not in LAYOUTS:
             parser.error(f'unknown layout {layout!r}')
     if not args.seconds > WARM_UP:
         parser.error(f'--seconds must exceed the warm-up ({WARM_UP} s)')
@@ -212,7 +230,7 @@ def main() -> int:
                                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                       text=True)
             row = {'layout': layout, 'rate_hz': rate,
-                   **run_loop(rate, args.seconds, layout == 'loop')}
+                   **run_loop(rate, args.seconds, *LAYOUTS[layout])}
             rows.append(row)
             if ct is not None:
                 out, _ = ct.communicate(timeout=args.seconds + 30)

@@ -22,12 +22,14 @@ objects give, TestStand + IncrementalPid + clamp + dither, bit for bit.
 import threading
 import time
 
+import numba
 import numpy as np
 import pytest
 
 from servo_ident.control.design import Design
 from servo_ident.control.pid import IncrementalPid
 from servo_ident.loop import realtime as rt
+from servo_ident.loop.rtclock import clock_ns
 from servo_ident.loop.runner import RealtimeRunner
 from servo_ident.plant.integrator import rk4_sample_fast
 from servo_ident.plant.params import PlantParams
@@ -227,16 +229,31 @@ def test_bad_construction_is_refused():
         runner(ring_capacity=0)
 
 
+@numba.njit(nogil=False)
+def hold_gil(duration_ns):
+    """Spin for ``duration_ns`` in compiled code that keeps the GIL all along."""
+    end = clock_ns() + duration_ns
+    while clock_ns() < end:
+        pass
+
+
 @pytest.mark.slow
 def test_real_time_thread_runs_beside_python_work():
-    """1.5 s at 1 kHz with numpy work on the main thread: liveness only, no latency bound."""
+    """1.5 s at 1 kHz beside numpy work and a 0.3 s GIL hold: liveness only."""
     loop = RealtimeRunner(PlantParams(), seed=1, generator=ReferenceGenerator(**DEMO),
                           gains=CHANGES[0][0], ring_capacity=1 << 12)
+    hold_gil(0)
     rng = np.random.default_rng(0)
     records = []
     loop.start()
     begin = time.monotonic()
     set_at = None
+    while loop.counters['next_k'] < 10 and time.monotonic() - begin < 10.0:
+        time.sleep(0.01)
+    before = loop.counters['next_k']
+    hold_gil(300_000_000)          # nothing in Python can run meanwhile; the loop can
+    during = loop.counters['next_k'] - before
+    begin = time.monotonic()
     while time.monotonic() - begin < 1.5:
         a = rng.standard_normal((120, 120))
         np.linalg.solve(a @ a.T + np.eye(120), a)     # a redesign's worth of numpy
@@ -249,7 +266,8 @@ def test_real_time_thread_runs_beside_python_work():
     records.append(loop.drain())
     rec = np.concatenate(records)
     assert threading.active_count() >= 1 and not loop.running
-    assert c['next_k'] > 0.5 * 1500 and c['overflow'] == 0
+    assert during > 0.5 * 300
+    assert c['next_k'] > 0.5 * 1800 and c['overflow'] == 0
     assert rec.size == c['cycles'] and np.all(np.diff(rec['k']) >= 1)
     np.testing.assert_array_equal(rec['stamp_ns'], c['start_ns'] + rec['k'] * T_NS)
     assert c['taken_k'] >= set_at and c['gains_id'] == 1

@@ -253,7 +253,7 @@ def _loop(ctl, box, active, ring, hist, x, packed, h, substeps, sensor, rng, ref
     k = ctl[NEXT_K]
     start = ctl[START_NS]
     if realtime and start <= 0:
-        start = clock_ns() + period_ns
+        start = clock_ns() + period_ns - k * period_ns   # sample k due one period from now
         ctl[START_NS] = start
     sample_time = sensor[S_SAMPLE_TIME]
     n_sched = sched_k.shape[0]

@@ -189,12 +189,12 @@ class RealtimeRunner:
         """
         Start the loop thread; sample 0 is due at ``start_ns`` (CLOCK_MONOTONIC ns).
 
-        Default: one period after the loop thread begins. A runner starts once.
+        Default: the next sample is due one period after the loop thread begins (after a
+        replay, stamps then continue from that sample). A runner starts once.
         """
         if self._thread is not None:
             raise RuntimeError('the loop has already been started')
-        if start_ns is not None:
-            self._ctl[rt.START_NS] = int(start_ns)
+        self._ctl[rt.START_NS] = 0 if start_ns is None else int(start_ns)
         self._thread = threading.Thread(target=self._thread_main, name='servo_ident_rt',
                                         daemon=True)
         self._thread.start()
