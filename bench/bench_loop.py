@@ -26,7 +26,7 @@ round of that work 20 ms of compiled code that keeps the GIL (nothing in Python 
 a loop that needed the GIL would miss 20 samples each time); ``loop_idle`` is the loop
 alone. In the same run, when ``cyclictest`` (rt-tests) is installed, ``cyclictest -m -p 90
 -i <period_us> -D <seconds>s -q -h 4000`` times the machine's floor beside it (without
-``-p`` when SCHED_FIFO is refused): docs/design.md, "The real-time loop", asks for the
+``-p``, and the loop without SCHED_FIFO, when that is refused or with ``--no-fifo``): docs/design.md, "The real-time loop", asks for the
 loop's figure as a ratio to that floor.
 
 Reported per run, after a warm-up: ``late_fraction`` (cycles whose wake-up was more than one
@@ -122,12 +122,13 @@ def parse_cyclictest(text: str, period_us: int) -> Optional[dict]:
             'cpu_us_per_sample': None, 'samples': total}
 
 
-def run_loop(rate: float, seconds: float, load: bool, gil_ns: int = 0) -> dict:
+def run_loop(rate: float, seconds: float, load: bool, gil_ns: int = 0,
+             priority: Optional[int] = 80) -> dict:
     """Run the loop at ``rate`` for ``seconds`` beside the Python load or not; return its row."""
     params = PlantParams(sample_time=1.0 / rate)
     period_ns = round(1e9 / rate)
     loop = RealtimeRunner(params, seed=0, generator=ReferenceGenerator(**DEMO_REFERENCE),
-                          gains=(10.0, -10.0), ring_capacity=1 << 16)
+                          gains=(10.0, -10.0), ring_capacity=1 << 16, priority=priority)
     stop = threading.Event()
     counts = [0]
     hold_gil(0)
@@ -205,6 +206,8 @@ def main() -> int:
     parser.add_argument('--layouts', default='loop,loop_gil,loop_idle',
                         help=f'comma-separated, of {", ".join(LAYOUTS)}')
     parser.add_argument('--no-cyclictest', action='store_true')
+    parser.add_argument('--no-fifo', action='store_true',
+                        help='run the loop and cyclictest without SCHED_FIFO')
     parser.add_argument('--json', help='write the rows to this file')
     args = parser.parse_args()
     layouts = [s for s in args.layouts.split(',') if s]
@@ -215,10 +218,10 @@ def main() -> int:
         parser.error(f'--seconds must exceed the warm-up ({WARM_UP} s)')
     rates = [float(r) for r in args.rates.split(',') if r]
     have_ct = shutil.which('cyclictest') is not None and not args.no_cyclictest
-    fifo = fifo_permitted()
+    fifo = fifo_permitted() and not args.no_fifo
     print(f'machine: {os.cpu_count()} cpus, load average '
           f'{" ".join(f"{v:.2f}" for v in os.getloadavg())}, SCHED_FIFO '
-          f'{"permitted" if fifo else "refused"}, cyclictest '
+          f'{"used" if fifo else "not used"}, cyclictest '
           f'{"found" if have_ct else "not used"}')
     rows = []
     for rate in rates:
@@ -230,7 +233,8 @@ def main() -> int:
                                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                       text=True)
             row = {'layout': layout, 'rate_hz': rate,
-                   **run_loop(rate, args.seconds, *LAYOUTS[layout])}
+                   **run_loop(rate, args.seconds, *LAYOUTS[layout],
+                              priority=80 if fifo else None)}
             rows.append(row)
             if ct is not None:
                 out, _ = ct.communicate(timeout=args.seconds + 30)
