@@ -26,8 +26,8 @@ round of that work 20 ms of compiled code that keeps the GIL (nothing in Python 
 a loop that needed the GIL would miss 20 samples each time); ``loop_idle`` is the loop
 alone. In the same run, when ``cyclictest`` (rt-tests) is installed, ``cyclictest -m -p 90
 -i <period_us> -D <seconds>s -q -h 4000`` times the machine's floor beside it (without
-``-p``, and the loop without SCHED_FIFO, when that is refused or with ``--no-fifo``): docs/design.md, "The real-time loop", asks for the
-loop's figure as a ratio to that floor.
+``-p``, and the loop without SCHED_FIFO, when that is refused or with ``--no-fifo``):
+docs/design.md, "The real-time loop", asks for the loop's figure as a ratio to that floor.
 
 Reported per run, after a warm-up: ``late_fraction`` (cycles whose wake-up was more than one
 period late), ``skipped_fraction`` (samples skipped by the late policy: never served),
