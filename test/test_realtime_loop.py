@@ -47,7 +47,7 @@ CHANGES = {0: ((10.0, -10.0), (1.0,)),
 N = 2000
 
 
-def python_loop(params, seed, generator, changes, n, u_min=-1.0, u_max=1.0):
+def python_loop(params, seed, generator, changes, n, u_min=-1.0, u_max=1.0, plant=None):
     """Return the reference run: TestStand.step + IncrementalPid.step + dither + clamp."""
     stand = TestStand(params, seed=seed)
     pid = IncrementalPid(*changes[0], u_min=u_min, u_max=u_max)
@@ -55,6 +55,8 @@ def python_loop(params, seed, generator, changes, n, u_min=-1.0, u_max=1.0):
     for k in range(n):
         if k in changes:
             pid.set_controller(*changes[k])
+        if plant and k in plant:
+            stand.set_params(**plant[k])
         y = stand.measure()
         t = (k * T_NS) * 1e-9       # as the MIAC node forms t from the sample stamps
         r = generator.reference(t)
@@ -70,10 +72,10 @@ def python_loop(params, seed, generator, changes, n, u_min=-1.0, u_max=1.0):
          'saturated'), cols)}, stand.state
 
 
-def runner(generator=None, gains=CHANGES[0], **kwargs):
+def runner(generator=None, gains=CHANGES[0], params=None, **kwargs):
     """Return a runner on the default stand, seed 7."""
-    return RealtimeRunner(PlantParams(), seed=7, generator=generator, gains=gains[0],
-                          r=gains[1], priority=None, **kwargs)
+    return RealtimeRunner(params or PlantParams(), seed=7, generator=generator,
+                          gains=gains[0], r=gains[1], priority=None, **kwargs)
 
 
 def test_replay_is_bit_identical_to_the_python_loop():
@@ -96,6 +98,48 @@ def test_replay_is_bit_identical_to_the_python_loop():
     c = loop.counters
     assert (c['pickups'], c['taken_k'], c['gains_id']) == (3, 1300, 2)
     assert c['saturated'] == expected['saturated'].sum()
+
+
+def test_plant_changes_replay_like_set_params():
+    """The demo's pressure drop (mass 100 -> 300 kg, p_S 10 -> 4 MPa) in both loops."""
+    params = PlantParams(supply_pressure=1e7, supply_tau=0.03)
+    plant = {800: {'mass': 300.0, 'supply_pressure': 4e6}, 1500: {'load_force': 2000.0}}
+    gen = ReferenceGenerator(**DEMO)
+    expected, state = python_loop(params, 7, gen, {0: CHANGES[0]}, N, plant=plant)
+    loop = runner(gen, params=params)
+    rec = loop.replay(N, plant_changes=plant)
+    for name in ('position', 'velocity', 'force', 'command', 'applied'):
+        np.testing.assert_array_equal(rec[name], expected[name], err_msg=name)
+    np.testing.assert_array_equal(loop.state, state)
+    assert np.flatnonzero(rec['flags'] & rt.FLAG_NEW_PLANT).tolist() == [800, 1500]
+    c = loop.counters
+    assert (c['plant_taken_k'], c['plant_id']) == (1500, 2)
+    assert loop.params.mass == 300.0 and loop.params.load_force == 2000.0
+    # the stand really changed: the force reading follows the load
+    assert abs(rec['force'][-100:].mean() - 2000.0) < abs(rec['force'][700:800].mean() - 2000.0)
+
+
+def test_plant_changes_that_the_loop_cannot_take_are_refused():
+    loop = runner(params=PlantParams(supply_tau=0.03))
+    for changes, reason in (({'sample_time': 2e-3}, 'sample_time cannot change'),
+                            ({'position_noise': 0.0}, 'position_noise cannot change'),
+                            ({'supply_tau': None}, 'regulated supply'),
+                            ({'mass': -1.0}, 'mass')):
+        with pytest.raises(ValueError, match=reason):
+            loop.set_plant_params(**changes)
+    assert loop.counters['plant_id'] == 0 and loop.params == PlantParams(supply_tau=0.03)
+
+
+def test_a_non_finite_reading_holds_the_command_and_the_controller():
+    loop = runner(ReferenceGenerator(**DEMO))
+    before = loop.replay(20)
+    hist = loop._hist.copy()
+    loop._x[4] = np.nan                    # the position transducer's input (layout.X)
+    rec = loop.replay(3)
+    assert (rec['command'] == before['command'][-1]).all()
+    assert (rec['flags'] & rt.FLAG_BAD_READ).all() and np.isnan(rec['velocity']).all()
+    np.testing.assert_array_equal(loop._hist, hist)
+    assert loop.counters['nonfinite'] == 3
 
 
 @pytest.mark.parametrize('shape', ['sine', 'step', 'square', 'multisine'])

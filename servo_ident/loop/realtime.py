@@ -35,7 +35,7 @@ up. Per cycle ``k`` (deadline ``start_ns + k T``):
 7. append one record to the ring.
 
 Gains box (seqlock). ``ctl[SEQ]`` is even when ``box`` holds a complete set and odd while
-Python writes one (:func:`publish_gains`: seq + 1, fence, coefficients, fence, seq + 1).
+Python writes one (:func:`publish`: seq + 1, fence, coefficients, fence, seq + 1).
 At step 3 the loop reads seq, copies the box, reads seq again: it takes the copy only when
 both reads are equal, even, and new, and then records the cycle (``ctl[TAKEN_K]``) and the
 set's id (``ctl[GAINS_ID]``, the record's ``gains_id``). A torn copy is counted
@@ -57,13 +57,23 @@ loop serves the newest sample that is due. Stamps stay ``start_ns + k T`` with `
 true sample index, so a skip shows as a gap in ``k``; the velocity of the sample after a gap
 divides by the time actually elapsed. The controller's history carries on (it sees one step).
 
+Plant box. A simulated stand's parameters (load mass, supply pressure, ...) change between
+samples through a second seqlock (``ctl[PLANT_SEQ]``, ``pbox`` = id and the packed
+vector), taken before the read of a sample as ``TestStand.set_params`` between two steps;
+``ctl[PLANT_TAKEN_K]`` is that sample. A real stand's driver has no such box.
+
+Bad readings. A non-finite position is counted (``ctl[NONFINITE]``, flag ``BAD_READ``): the
+last command is held and the controller's history and the velocity's last reading stay as
+they were.
+
 Replay. With ``realtime = False`` the same function runs without sleeping: the wake time is
 the deadline plus ``fake_late[cycle]`` (zeros when empty), and before step 3 of sample ``k``
 each row ``i`` of ``sched_box`` with ``sched_k[i] <= k`` not applied yet is written into the
-box through the same seqlock. That is how the tests replay gain changes at known samples.
+box through the same seqlock (``psched_k`` / ``psched_box`` likewise into the plant box).
+That is how the tests replay gain and plant changes at known samples.
 
 Memory ordering: the fences order the loop's side; the Python side writes through
-:func:`publish_gains` (compiled, with fences) and reads the ring after ``WRITE``, which on
+:func:`publish` (compiled, with fences) and reads the ring after ``WRITE``, which on
 x86-64 (TSO) keeps load order.
 """
 
@@ -115,8 +125,13 @@ GAINS_ID = 12    #: id of the set in force (-1: none)
 PICKUPS = 13     #: coefficient sets taken
 CYCLES = 14      #: cycles computed
 TORN = 15        #: torn seqlock copies (retried next cycle)
-SEEN = 16        #: sequence number of the set in force
-N_CTL = 17
+SEEN = 16        #: sequence number of the set in force (0: none published yet)
+PLANT_SEQ = 17   #: seqlock sequence of the plant box
+PLANT_SEEN = 18  #: sequence number of the plant parameters in force
+PLANT_TAKEN_K = 19   #: sample from which the last plant parameters act (-1: the first ones)
+PLANT_ID = 20    #: id of the plant parameters in force (0: those of the start)
+NONFINITE = 21   #: samples whose position reading was not finite (command held)
+N_CTL = 22
 
 IDLE, RUNNING, FINISHED = 0, 1, 2
 
@@ -127,7 +142,8 @@ H_NDU = 2        #: increment history length kept (max len(r) - 1 seen)
 H_LAST_POS = 3   #: last position reading
 H_LAST_K = 4     #: sample of the last reading (-1: none)
 H_APPLIED = 5    #: D/A output held since the last sample
-H_E = 6
+H_COMMAND = 6    #: last command (held over a sample whose reading is not finite)
+H_E = 7
 H_DU = H_E + MAX_TAPS
 H_SIZE = H_DU + MAX_TAPS
 
@@ -136,6 +152,8 @@ FLAG_LATE = 1
 FLAG_SKIPPED = 2
 FLAG_SATURATED = 4
 FLAG_NEW_GAINS = 8
+FLAG_NEW_PLANT = 16
+FLAG_BAD_READ = 32
 
 RECORD_DTYPE = np.dtype([
     ('k', np.int64), ('stamp_ns', np.int64), ('wake_ns', np.int64), ('compute_ns', np.int64),
@@ -229,27 +247,51 @@ def _dither(t, dither, bits, seed):
 
 
 @_njit_inline
-def _box_write(ctl, box, values):
-    """Write a complete coefficient set into the box under the seqlock."""
-    ctl[SEQ] += 1
+def _box_write(ctl, seq, box, values):
+    """Write ``values`` into ``box`` under the seqlock of ``ctl[seq]`` (odd while written)."""
+    ctl[seq] += 1
     fence()
-    for j in range(BOX_SIZE):
+    for j in range(values.shape[0]):
         box[j] = values[j]
     fence()
-    ctl[SEQ] += 1
+    ctl[seq] += 1
     fence()
 
 
-def _publish(ctl, box, values):
-    """Write ``values`` into the gains box under the seqlock (compiled: fences included)."""
-    _box_write(ctl, box, values)
+@_njit_inline
+def _take(ctl, seq, seen, box, staged):
+    """
+    Copy a new complete set from ``box`` into ``staged``: 1 if taken, 0 if none, -1 if torn.
+
+    New: ``ctl[seq]`` even and not ``ctl[seen]``; complete: ``ctl[seq]`` unchanged over
+    the copy. A torn copy counts in ``ctl[TORN]`` and is retried at the next cycle.
+    """
+    fence()
+    s1 = ctl[seq]
+    if s1 == ctl[seen] or (s1 & 1) != 0:
+        return 0
+    fence()
+    for j in range(box.shape[0]):
+        staged[j] = box[j]
+    fence()
+    if ctl[seq] != s1:
+        ctl[TORN] += 1
+        return -1
+    ctl[seen] = s1
+    return 1
+
+
+def _publish(ctl, seq, box, values):
+    """Write ``values`` into ``box`` under the seqlock ``ctl[seq]`` (compiled: with fences)."""
+    _box_write(ctl, seq, box, values)
 
 
 def _loop(ctl, box, active, ring, hist, x, packed, h, substeps, sensor, rng, ref, lines,
           dither, bits, seed, u_min, u_max, closed_loop, period_ns, n_max, realtime,
-          sched_k, sched_box, fake_late):
+          sched_k, sched_box, fake_late, pbox, psched_k, psched_box):
     """Run cycles until ``ctl[STOP]`` or ``n_max`` cycles (module docstring); return cycles."""
     staged = np.empty(BOX_SIZE)
+    pstaged = np.empty(pbox.shape[0])
     k = ctl[NEXT_K]
     start = ctl[START_NS]
     if realtime and start <= 0:
@@ -260,6 +302,10 @@ def _loop(ctl, box, active, ring, hist, x, packed, h, substeps, sensor, rng, ref
     si = 0
     while si < n_sched and sched_k[si] < k:
         si += 1
+    n_psched = psched_k.shape[0]
+    pi = 0
+    while pi < n_psched and psched_k[pi] < k:
+        pi += 1
     n_fake = fake_late.shape[0]
     capacity = ring.shape[0]
     applied = hist[H_APPLIED]
@@ -288,6 +334,17 @@ def _loop(ctl, box, active, ring, hist, x, packed, h, substeps, sensor, rng, ref
             k += skip
             ctl[SKIPPED] += skip
 
+        # the plant box (a simulated stand's parameters change between samples)
+        while pi < n_psched and psched_k[pi] <= k:
+            _box_write(ctl, PLANT_SEQ, pbox, psched_box[pi])
+            pi += 1
+        if _take(ctl, PLANT_SEQ, PLANT_SEEN, pbox, pstaged) > 0:
+            for j in range(packed.shape[0]):
+                packed[j] = pstaged[j + 1]
+            ctl[PLANT_TAKEN_K] = k
+            ctl[PLANT_ID] = np.int64(pstaged[0])
+            flags |= FLAG_NEW_PLANT
+
         # read (TestStand._read: noise in a fixed order, then the A/D)
         z0 = rng.standard_normal()
         z1 = rng.standard_normal()
@@ -299,43 +356,41 @@ def _loop(ctl, box, active, ring, hist, x, packed, h, substeps, sensor, rng, ref
         force = _quantise((rod_force(x, packed) + sensor[S_FORCE_SIGMA] * z1)
                           * sensor[S_FORCE_IN], sensor[S_ADC_LSB], sensor[S_ADC_LO],
                           sensor[S_ADC_HI]) * sensor[S_FORCE_OUT]
-        if hist[H_LAST_K] < 0.0:
+        good = np.isfinite(position)
+        if not good:
+            velocity = np.nan
+            ctl[NONFINITE] += 1
+            flags |= FLAG_BAD_READ
+        elif hist[H_LAST_K] < 0.0:
             velocity = 0.0
         else:
             velocity = (position - hist[H_LAST_POS]) / (sample_time * (k - hist[H_LAST_K]))
-        hist[H_LAST_POS] = position
-        hist[H_LAST_K] = k
+        if good:
+            hist[H_LAST_POS] = position
+            hist[H_LAST_K] = k
 
         # the gains box, at the cycle boundary
         while si < n_sched and sched_k[si] <= k:
-            _box_write(ctl, box, sched_box[si])
+            _box_write(ctl, SEQ, box, sched_box[si])
             si += 1
-        fence()
-        s1 = ctl[SEQ]
-        if s1 != ctl[SEEN] and (s1 & 1) == 0:
-            fence()
+        if _take(ctl, SEQ, SEEN, box, staged) > 0:
             for j in range(BOX_SIZE):
-                staged[j] = box[j]
-            fence()
-            if ctl[SEQ] == s1:
-                for j in range(BOX_SIZE):
-                    active[j] = staged[j]
-                ctl[SEEN] = s1
-                ctl[TAKEN_K] = k
-                ctl[GAINS_ID] = np.int64(active[BOX_ID])
-                ctl[PICKUPS] += 1
-                hist[H_NE] = max(hist[H_NE], active[BOX_NQ] - 1.0)
-                hist[H_NDU] = max(hist[H_NDU], active[BOX_NR] - 1.0)
-                flags |= FLAG_NEW_GAINS
-            else:
-                ctl[TORN] += 1
+                active[j] = staged[j]
+            ctl[TAKEN_K] = k
+            ctl[GAINS_ID] = np.int64(active[BOX_ID])
+            ctl[PICKUPS] += 1
+            hist[H_NE] = max(hist[H_NE], active[BOX_NQ] - 1.0)
+            hist[H_NDU] = max(hist[H_NDU], active[BOX_NR] - 1.0)
+            flags |= FLAG_NEW_GAINS
 
         # reference, dither and the MIAC's law
         t = (k * period_ns) * 1e-9
         r = _reference(t, ref, lines)
         w = _dither(t, dither, bits, seed)
         e = r - position
-        if closed_loop:
+        if not good:
+            command = hist[H_COMMAND]       # hold: the controller's state stays untouched
+        elif closed_loop:
             nq = int(active[BOX_NQ])
             nr = int(active[BOX_NR])
             du = active[BOX_Q] * e
@@ -358,9 +413,10 @@ def _loop(ctl, box, active, ring, hist, x, packed, h, substeps, sensor, rng, ref
             if ndu > 0:
                 hist[H_DU] = u - u_prev
             hist[H_U] = u
+            command = _clip(u + w, u_min, u_max)
         else:
-            u = r
-        command = _clip(u + w, u_min, u_max)
+            command = _clip(r + w, u_min, u_max)
+        hist[H_COMMAND] = command
         if command <= u_min or command >= u_max:
             flags |= FLAG_SATURATED
             ctl[SATURATED] += 1
@@ -429,7 +485,7 @@ def _compile(func: Callable) -> Callable:
 
 
 run_loop = _compile(_loop)
-publish_gains = _compile(_publish)
+publish = _compile(_publish)
 
 
 # --------------------------------------------------------------------- packing (Python side)
@@ -529,12 +585,17 @@ def coefficient_set(q, r=(1.0,), set_id: int = 0) -> np.ndarray:
     return box
 
 
+def plant_image(params: PlantParams, set_id: int) -> np.ndarray:
+    """Return the plant-box image of ``params``: the id, then ``params.packed()``."""
+    return np.concatenate([[float(set_id)], params.packed()])
+
+
 def new_control_block() -> np.ndarray:
     """Return a fresh control block (no gains yet, nothing written)."""
     ctl = np.zeros(N_CTL, dtype=np.int64)
     ctl[TAKEN_K] = -1
     ctl[GAINS_ID] = -1
-    ctl[SEEN] = -1
+    ctl[PLANT_TAKEN_K] = -1
     return ctl
 
 
@@ -542,6 +603,7 @@ def new_history(u0: float = 0.0) -> np.ndarray:
     """Return a fresh controller and sensor state with the output ``u0`` before sample 0."""
     hist = np.zeros(H_SIZE)
     hist[H_U] = u0
+    hist[H_COMMAND] = u0
     hist[H_LAST_K] = -1.0
     return hist
 
@@ -551,10 +613,11 @@ def counters(ctl: np.ndarray) -> Dict[str, Any]:
     names = {'overflow': OVERFLOW, 'late': LATE, 'skipped': SKIPPED, 'next_k': NEXT_K,
              'taken_k': TAKEN_K, 'saturated': SATURATED, 'gains_id': GAINS_ID,
              'pickups': PICKUPS, 'cycles': CYCLES, 'torn': TORN, 'written': WRITE,
-             'read': READ, 'start_ns': START_NS, 'state': STATE}
+             'read': READ, 'start_ns': START_NS, 'state': STATE,
+             'plant_taken_k': PLANT_TAKEN_K, 'plant_id': PLANT_ID, 'nonfinite': NONFINITE}
     return {name: int(ctl[i]) for name, i in names.items()}
 
 
-__all__ = ['RECORD_DTYPE', 'MAX_TAPS', 'run_loop', 'publish_gains', 'pack_sensor',
+__all__ = ['RECORD_DTYPE', 'MAX_TAPS', 'run_loop', 'publish', 'plant_image', 'pack_sensor',
            'pack_reference', 'pack_dither', 'coefficient_set', 'new_control_block',
            'new_history', 'counters']

@@ -45,6 +45,12 @@ from servo_ident.reference import ReferenceGenerator
 
 MODES = ('closed_loop', 'open_loop')
 
+#: Plant parameters that cannot change while the loop runs: the sampling, the converters and
+#: transducers (the loop's sensor block) and the state's layout.
+FIXED_PARAMS = ('sample_time', 'substeps', 'dac_bits', 'adc_bits', 'position_range',
+                'position_noise', 'force_range', 'force_noise', 'pressure_range',
+                'pressure_noise')
+
 Gains = Union[Design, Sequence[float]]
 
 
@@ -119,6 +125,8 @@ class RealtimeRunner:
         self._u_min, self._u_max = float(u_min), float(u_max)
         self._ctl = rt.new_control_block()
         self._box = np.zeros(rt.BOX_SIZE)
+        self._pbox = rt.plant_image(self.params, 0)
+        self._plant_id = 0
         self._active = np.zeros(rt.BOX_SIZE)
         self._ring = np.zeros(ring_capacity, dtype=rt.RECORD_DTYPE)
         self._hist = rt.new_history(min(max(float(u0), self._u_min), self._u_max))
@@ -145,9 +153,35 @@ class RealtimeRunner:
         q, r = _coefficients(gains, r)
         with self._lock:
             image = rt.coefficient_set(q, r, self._next_id)
-            rt.publish_gains(self._ctl, self._box, image)
+            rt.publish(self._ctl, rt.SEQ, self._box, image)
             self._next_id += 1
             return self._next_id - 1
+
+    def set_plant_params(self, **changes: Any) -> PlantParams:
+        """
+        Change the simulated stand's parameters from the next sample on; return the new set.
+
+        As ``TestStand.set_params`` between two steps (the state carries over); the loop
+        takes them before its next read (``counters['plant_taken_k']``). ValueError for an
+        invalid value, for a field of :data:`FIXED_PARAMS`, and for switching the regulated
+        supply on or off (the state's layout); the stand is then left as it was.
+        """
+        with self._lock:
+            new = self._checked_params(changes)
+            self._plant_id += 1
+            rt.publish(self._ctl, rt.PLANT_SEQ, self._pbox, rt.plant_image(new, self._plant_id))
+            self.params = new
+            return new
+
+    def _checked_params(self, changes: Mapping[str, Any]) -> PlantParams:
+        """Return the parameters with ``changes``, or raise ValueError (the reason)."""
+        fixed = sorted(set(changes) & set(FIXED_PARAMS))
+        if fixed:
+            raise ValueError(f'{", ".join(fixed)} cannot change while the loop runs')
+        new = self.params.replace(**changes)
+        if new.n_states != self.params.n_states:
+            raise ValueError('the regulated supply cannot be switched on or off in the loop')
+        return new
 
     def drain(self) -> np.ndarray:
         """Return the records written since the last call, oldest first, as ``RECORD_DTYPE``."""
@@ -215,8 +249,7 @@ class RealtimeRunner:
         self.native_id = threading.get_native_id()
         self.scheduler = self._set_scheduler()
         try:
-            self._run(-1, True, np.zeros(0, np.int64), np.zeros((0, rt.BOX_SIZE)),
-                      np.zeros(0, np.int64))
+            self._run(-1, True)
         except Exception as exc:  # handed to stop()
             self._error = exc
 
@@ -233,12 +266,14 @@ class RealtimeRunner:
     # ------------------------------------------------------------------ replay
     def replay(self, n_samples: int, changes: Optional[Mapping[int, Gains]] = None,
                fake_late: Optional[Sequence[int]] = None, *, start_ns: Optional[int] = None,
+               plant_changes: Optional[Mapping[int, Mapping[str, Any]]] = None,
                drain: bool = True) -> np.ndarray:
         """
         Run ``n_samples`` cycles of the same compiled loop without sleeping; return records.
 
         ``changes`` maps a sample index to the gains that take effect at that sample (a
-        Design or ``(q, r)``; ids follow on from :meth:`set_gains`'). ``fake_late[i]`` is
+        Design or ``(q, r)``; ids follow on from :meth:`set_gains`'), ``plant_changes`` a
+        sample index to :meth:`set_plant_params` keywords (cumulative). ``fake_late[i]`` is
         the wake-up lateness [ns] cycle ``i`` pretends to have (late policy: module
         docstring of :mod:`.realtime`). ``start_ns`` sets sample 0's deadline (stamps are
         ``start_ns + k T``; default 0, or what an earlier run set). With ``drain=False`` the
@@ -258,33 +293,47 @@ class RealtimeRunner:
             self._next_id += 1
         sched_k = np.array(keys, dtype=np.int64)
         sched_box = np.array(images).reshape(len(keys), rt.BOX_SIZE)
+        pkeys = sorted((plant_changes or {}).keys())
+        pimages = []
+        for k in pkeys:
+            self.params = self._checked_params(plant_changes[k])
+            self._plant_id += 1
+            pimages.append(rt.plant_image(self.params, self._plant_id))
+        plant = (np.array(pkeys, dtype=np.int64),
+                 np.array(pimages).reshape(len(pkeys), self._pbox.size))
         late = np.asarray(fake_late if fake_late is not None else (), dtype=np.int64)
         if start_ns is not None:
             self._ctl[rt.START_NS] = int(start_ns)
         if not drain:
-            self._run(n_samples, False, sched_k, sched_box, late)
+            self._run(n_samples, False, (sched_k, sched_box), late, plant)
             return np.zeros(0, rt.RECORD_DTYPE)
         out = []
         done = 0
         step = self._ring.shape[0]
         while done < n_samples:
             n = min(step, n_samples - done)
-            self._run(n, False, sched_k, sched_box, late[done:done + n])
+            self._run(n, False, (sched_k, sched_box), late[done:done + n], plant)
             out.append(self.drain())
             done += n
         return np.concatenate(out) if out else np.zeros(0, rt.RECORD_DTYPE)
 
     # ------------------------------------------------------------------ internals
-    def _run(self, n_max: int, realtime: bool, sched_k, sched_box, fake_late) -> int:
-        """Call the compiled loop on this runner's arrays."""
+    def _run(self, n_max: int, realtime: bool, gains_schedule=None, fake_late=None,
+             plant_schedule=None) -> int:
+        """Call the compiled loop on this runner's arrays (schedules: ``(k, images)``)."""
+        sched_k, sched_box = gains_schedule or (np.zeros(0, np.int64),
+                                                np.zeros((0, rt.BOX_SIZE)))
+        psched_k, psched_box = plant_schedule or (np.zeros(0, np.int64),
+                                                  np.zeros((0, self._pbox.size)))
+        if fake_late is None:
+            fake_late = np.zeros(0, np.int64)
         return rt.run_loop(self._ctl, self._box, self._active, self._ring, self._hist,
                            self._x, self._packed, self.params.substep, self.params.substeps,
                            self._sensor, self._rng, self._ref, self._lines, self._dither,
                            self._bits, self._seed, self._u_min, self._u_max,
                            self.mode == 'closed_loop', self.period_ns, n_max, realtime,
-                           sched_k, sched_box, fake_late)
+                           sched_k, sched_box, fake_late, self._pbox, psched_k, psched_box)
 
     def _warm_up(self) -> None:
         """Compile (or load) the loop for these argument types with a zero-cycle run."""
-        self._run(0, False, np.zeros(0, np.int64), np.zeros((0, rt.BOX_SIZE)),
-                  np.zeros(0, np.int64))
+        self._run(0, False)
