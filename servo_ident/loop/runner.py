@@ -132,6 +132,7 @@ class RealtimeRunner:
         self._hist = rt.new_history(min(max(float(u0), self._u_min), self._u_max))
         self._priority = priority
         self._lock = threading.Lock()
+        self._drain_lock = threading.Lock()
         self._next_id = 0
         self._thread: Optional[threading.Thread] = None
         self._error: Optional[BaseException] = None
@@ -185,12 +186,13 @@ class RealtimeRunner:
 
     def drain(self) -> np.ndarray:
         """Return the records written since the last call, oldest first, as ``RECORD_DTYPE``."""
-        ctl = self._ctl
-        write = int(ctl[rt.WRITE])
-        read = int(ctl[rt.READ])
-        rows = self._ring[np.arange(read, write) % self._ring.shape[0]]
-        ctl[rt.READ] = write
-        return rows
+        with self._drain_lock:
+            ctl = self._ctl
+            write = int(ctl[rt.WRITE])
+            read = int(ctl[rt.READ])
+            rows = self._ring[np.arange(read, write) % self._ring.shape[0]]
+            ctl[rt.READ] = write
+            return rows
 
     @property
     def counters(self) -> Dict[str, Any]:
@@ -262,6 +264,15 @@ class RealtimeRunner:
         except (OSError, ValueError) as exc:
             return f'SCHED_OTHER (SCHED_FIFO {self._priority} refused: {exc.strerror or exc})'
         return f'SCHED_FIFO {self._priority}'
+
+    def __enter__(self) -> 'RealtimeRunner':
+        """Return the runner (``with RealtimeRunner(...) as loop: loop.start() ...``)."""
+        return self
+
+    def __exit__(self, *exc) -> None:
+        """Stop the loop thread if it was started."""
+        if self._thread is not None:
+            self.stop()
 
     # ------------------------------------------------------------------ replay
     def replay(self, n_samples: int, changes: Optional[Mapping[int, Gains]] = None,
