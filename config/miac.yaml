@@ -2,9 +2,10 @@
 #   ros2 run servo_ident miac --ros-args --params-file config/miac.yaml
 # Every control cycle (one /servo/joint_states sample) the newest identified model goes through
 # the supervisor (health, model checks, the rule, the closed-loop pole guard, the rate limit)
-# and the controller it returns runs one step. Doubles need a decimal point in YAML (1.0, not
+# after the command, and the controller it returns runs from the next cycle. The model and
+# its health come stamped on /servo/ident/model. Doubles need a decimal point in YAML (1.0, not
 # 1). `ros2 param describe /miac <name>` explains each parameter and its range; all but na,
-# nb, delay and sample_time can be changed at run time (`ros2 param set /miac rule simc`).
+# nb, delay, sample_time, sync and first_model_sample can be changed at run time (`ros2 param set /miac rule simc`).
 miac:
   ros__parameters:
     # --- loop --------------------------------------------------------------------------------
@@ -17,6 +18,14 @@ miac:
     na: 3                       # identified model: a coefficients (read-only) [1, 20]
     nb: 3                       # identified model: b coefficients (read-only) [1, 20]
     delay: 0                    # identified model: extra input delay [samples] (read-only)
+                                # (na, nb, delay: of model_theta and the start; the adaptive
+                                # loop follows the structure of the identifier's estimates)
+    follow_structure: true      # false: refuse estimates of another structure
+    sync: auto                  # realtime (newest estimate) | lockstep (that of sample k - 2;
+                                # the sample waits for it) | auto (lockstep if use_sim_time)
+    first_model_sample: -1      # lockstep: sample of the identifier's first estimate;
+                                # -1 = the regressor length max(na, nb + delay) (read-only)
+    model_wait_timeout: 1.0     # lockstep: wall s a sample waits for it (identifier gone)
     sample_time: 0.001          # T0 of the model and the loop [s] (read-only)
     u_min: -1.0                 # command limits (valve, normalised = +-10 V)
     u_max: 1.0
@@ -57,20 +66,17 @@ miac:
     excitation_min: 0.0         # identifier excitation (smallest eigenvalue) must exceed this
     trace_max: 0.0              # identifier trace(P) must not exceed this; 0 = no bound
     error_trend_max: 3.0        # recent / long-run prediction-error power must not exceed
-    error_fast: 50              # memory of the recent error power [samples]
-    error_slow: 2000            # memory of the long-run error power [samples]
     require_white: false        # retune only while the identifier's residuals are white
-    use_health: true            # read excitation, trace(P), whiteness from /diagnostics
-    identifier_status: 'identifier: estimator'  # the identifier's status name there
+    white_min: 0.9              # white: this fraction of residual lags inside the 99 % bounds
+    use_health: true            # check the estimate's excitation and trace(P)
     gain_sign: 1                # expected sign of B(1): +1 = a positive command extends;
                                 # 0 = the sign of the first trusted model
     zero_gain_tol: 0.001        # relative |B(1)| below which the model has no gain
     common_factor_tol: 0.01     # pole-zero distance below which the model has a common factor
     integrating: expected       # expected | refused | any: the cylinder is an integrator
     integrating_tol: 0.01       # tolerance of the integrating test |A(1)/A~(1)|
-    theta_timeout: 0.1          # [s sample time] no theta this long: hold the last good gains
+    theta_timeout: 0.1          # [s sample time] newest estimate this old: hold the gains
     overrun_skip: true          # realtime: skip the redesign of a queued (late) sample
-    health_timeout: 2.0         # [s sample time] no identifier status this long: hold
     # --- outputs -----------------------------------------------------------------------------
     publish_state: true         # /servo/miac/state every cycle (the demo records it)
     diagnostics_period: 0.5     # [s sample time] between /diagnostics

@@ -381,3 +381,30 @@ def destroy(*nodes: Node) -> None:
 def one_line(exc: BaseException) -> str:
     """Return an exception's message on one line."""
     return ' '.join(str(exc).split()) or type(exc).__name__
+
+
+class DoubleArraySpec(ParamSpec):
+    """
+    A ParamSpec for an array of doubles, statically typed even when its default is empty.
+
+    An empty default (or an empty list in the YAML, which rcl reads as no value) would
+    leave the parameter untyped; declared with ``Parameter.Type.DOUBLE_ARRAY`` and set to
+    ``[]`` it keeps its type, so ``ros2 param get``, dump and load work while it is empty.
+    """
+
+    def declare_on(self, node: Node) -> None:
+        """Declare the parameter on ``node`` as a DOUBLE_ARRAY (overrides apply)."""
+        param = node.declare_parameter(self.name, Parameter.Type.DOUBLE_ARRAY,
+                                       self.descriptor())
+        if param.type_ == Parameter.Type.NOT_SET:
+            node.set_parameters([Parameter(self.name, Parameter.Type.DOUBLE_ARRAY,
+                                           [float(v) for v in self.default or ()])])
+
+
+def declare_typed(node: Node, specs: Iterable[ParamSpec]) -> None:
+    """Like :func:`declare`, with :class:`DoubleArraySpec` declared by its own rule."""
+    for spec in specs:
+        if isinstance(spec, DoubleArraySpec):
+            spec.declare_on(node)
+        else:
+            node.declare_parameter(spec.name, spec.default, spec.descriptor())
