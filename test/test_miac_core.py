@@ -60,7 +60,7 @@ def cylinder_theta(k=0.36, zeta=0.05, w=W_H):
 
 def estimate(stamp_ns, theta, na=3, nb=3, delay=0, **health):
     """Return a healthy ModelEstimate of ``theta`` unless ``health`` says otherwise."""
-    fields = dict(trace_p=1.0, excitation=1.0, white_fraction=1.0, error_trend=1.0)
+    fields = {'trace_p': 1.0, 'excitation': 1.0, 'white_fraction': 1.0, 'error_trend': 1.0}
     fields.update(health)
     return ModelEstimate(stamp_ns=stamp_ns, na=na, nb=nb, delay=delay,
                          theta=np.asarray(theta, dtype=float), **fields)
@@ -245,8 +245,10 @@ def test_a_structure_change_is_followed_and_the_running_gains_stay():
 
 def _lockstep_run(order, seed=0, n=160, first_published=1):
     """
-    Run the core in lockstep with a discrete cylinder and an identifier whose estimate of
-    sample j exists once sample j's command is out; ``order`` says when they are offered.
+    Run the core in lockstep with a discrete cylinder and a stand-in identifier.
+
+    The estimate of sample j exists once sample j's command is out; ``order`` says when
+    the existing ones are offered (lazy: only when a sample waits).
     """
     core = MiacCore(config(sync='lockstep', trust_cycles=5, max_rel_change=0.2,
                            dither='prbs', dither_amplitude=0.02, dither_clock=0.003))
