@@ -13,36 +13,39 @@
 # limitations under the License.
 
 """
-The MIAC node with a probe in place of plant and identifier (issue 5, deliverable 4).
+The MIAC node with a probe in place of plant and identifier.
 
 One Context per test (the ``ros`` fixture), the shipped YAML plus overrides; the probe
-publishes joint states, theta and the identifier's status one cycle at a time and reads the
-command, the gains and ``/diagnostics``. The oracles are hand-computed control laws,
-python-control's closed loop of the identified model and the pure signal generators.
+publishes joint states and stamped estimates on ``/servo/ident/model`` and reads the
+command, the gains and ``/diagnostics``. Every wait is for a count the node keeps (the
+timeouts only bound a failure). The oracles are hand-computed control laws, python-control's
+closed loop of the identified model and the pure signal generators.
 """
 
 import math
 from pathlib import Path
-import time
 
 import control
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
+from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
 from rosutil import assert_one_line_error, start_with_params_file
 from sensor_msgs.msg import JointState
 
+from servo_ident.loop.estimate import ModelEstimate, to_fields
 from servo_ident.nodes import common
 from servo_ident.nodes.miac import Miac, SPECS, STATE_LABELS
 from servo_ident.signals import Prbs, Sine
 # (flake8-import-order sorts servo_ident alphabetically among the third-party packages)
-from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64, Float64MultiArray
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = str(ROOT / 'config' / 'miac.yaml')
 T0 = 1e-3
+MS = 1_000_000
 W_H = 2 * math.pi * 59.0
 
 
@@ -54,12 +57,15 @@ def cylinder_theta(k=0.36, zeta=0.05, w=W_H):
     return (np.r_[den[1:], num] / den[0]).tolist()
 
 
-def identifier_status(excitation=1.0, trace=10.0):
-    return DiagnosticArray(status=[DiagnosticStatus(
-        name='identifier: estimator', level=DiagnosticStatus.OK,
-        values=[KeyValue(key='excitation_min_eig', value=str(excitation)),
-                KeyValue(key='trace_P', value=str(trace)),
-                KeyValue(key='whiteness', value='white')])])
+def model_message(stamp_ns, theta, na=3, nb=3, delay=0, **health):
+    """Return the /servo/ident/model message of a (healthy unless told) estimate."""
+    fields = {'trace_p': 10.0, 'excitation': 1.0, 'white_fraction': 1.0, 'error_trend': 1.0}
+    fields.update(health)
+    est = ModelEstimate(stamp_ns, na, nb, delay, np.asarray(theta, dtype=float), **fields)
+    names, values = to_fields(est)
+    msg = JointState(name=names, position=values)
+    msg.header.stamp = common.ns_to_stamp(stamp_ns)
+    return msg
 
 
 class Probe:
@@ -71,13 +77,12 @@ class Probe:
         self.node = ros.add(Miac, cli_args=['--ros-args', '--params-file', CONFIG],
                             parameter_overrides=[Parameter(k, value=v)
                                                  for k, v in overrides.items()])
+        self.core = self.node.core
         p = ros.probe()
         self.pub_joint = p.create_publisher(JointState, '/servo/joint_states',
                                             common.SAMPLE_QOS)
-        self.pub_theta = p.create_publisher(Float64MultiArray, '/servo/ident/theta',
-                                            common.MONITOR_QOS)
-        self.pub_diag = p.create_publisher(DiagnosticArray, '/diagnostics',
-                                           common.DIAGNOSTICS_QOS)
+        self.pub_model = p.create_publisher(JointState, '/servo/ident/model',
+                                            common.SAMPLE_QOS)
         self.commands, self.references, self.gains, self.states = [], [], [], []
         self.statuses = []
         p.create_subscription(Float64, '/servo/command', lambda m: self.commands.append(m.data),
@@ -91,7 +96,7 @@ class Probe:
         p.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag,
                               common.DIAGNOSTICS_QOS)
         self.k = 0
-        for pub in (self.pub_joint, self.pub_theta, self.pub_diag):
+        for pub in (self.pub_joint, self.pub_model):
             assert ros.wait_for_subscribers(pub)
 
     def _on_diag(self, msg):
@@ -100,28 +105,26 @@ class Probe:
                 self.statuses.append({kv.key: kv.value for kv in s.values} | {
                     '_message': s.message})
 
-    def theta(self, theta, label='a1,a2,a3,b1,b2,b3'):
-        n = self.node.n_theta + self.node.n_theta_nonfinite + self.node.n_theta_malformed
-        msg = Float64MultiArray(data=[float(v) for v in theta])
-        if label:
-            msg.layout.dim = [MultiArrayDimension(label=label, size=len(theta),
-                                                  stride=len(theta))]
-        self.pub_theta.publish(msg)
-        node = self.node
-        assert self.ros.spin_until(lambda: node.n_theta + node.n_theta_nonfinite
-                                   + node.n_theta_malformed > n, 5.0)
+    def _models_seen(self):
+        c = self.core
+        return c.n_models + c.n_model_nonfinite + c.n_model_malformed
 
-    def health(self, **kw):
-        n = self.node.n_health
-        self.pub_diag.publish(identifier_status(**kw))
-        assert self.ros.spin_until(lambda: self.node.n_health > n, 5.0)
+    def model(self, theta, stamp_ns=None, **kw):
+        """Publish an estimate (stamped with the previous sample) and wait until it is in."""
+        n = self._models_seen()
+        stamp = (self.k - 1) * MS if stamp_ns is None else stamp_ns
+        msg = theta if isinstance(theta, JointState) else model_message(stamp, theta, **kw)
+        self.pub_model.publish(msg)
+        assert self.ros.spin_until(lambda: self._models_seen() > n, 5.0)
 
     def joint(self, y, name='piston', expect_command=True):
         msg = JointState(name=[name], position=[float(y)], velocity=[0.0], effort=[0.0])
-        msg.header.stamp = common.ns_to_stamp(self.k * 1_000_000)
-        n = len(self.commands)
+        msg.header.stamp = common.ns_to_stamp(self.k * MS)
+        node = self.node
         outputs = (self.commands, self.references, self.gains, self.states)
         counts = [len(out) for out in outputs]
+        dropped = node.n_joint_malformed + node.n_joint_nonfinite
+        held = node.counters['samples_waiting_for_model']
         self.pub_joint.publish(msg)
         if expect_command:
             def arrived():
@@ -129,15 +132,15 @@ class Probe:
             assert self.ros.spin_until(arrived, 5.0)
             self.k += 1
             return self.commands[-1]
-        self.ros.spin_for(0.05)
-        assert len(self.commands) == n
+        # dropped or held: wait for the node's count of it, not for a time
+        assert self.ros.spin_until(
+            lambda: node.n_joint_malformed + node.n_joint_nonfinite > dropped
+            or node.counters['samples_waiting_for_model'] > held, 5.0)
         return None
 
-    def cycle(self, y, theta=None, health=True):
+    def cycle(self, y, theta=None):
         if theta is not None:
-            self.theta(theta)
-        if health:
-            self.health()
+            self.model(theta)
         return self.joint(y)
 
     def status(self):
@@ -159,9 +162,16 @@ def test_shipped_yaml_declares_every_parameter_with_a_description(ros):
             ranges = desc.floating_point_range or desc.integer_range
             assert ranges and ranges[0].from_value == spec.low, spec.name
         value = node.get_parameter(spec.name).value
-        if shipped[spec.name] == []:
-            value = value or []                # an empty array is an unset parameter
+        if isinstance(shipped[spec.name], list):
+            value = list(value)
         assert value == shipped[spec.name], spec.name
+    # the empty array keeps its type: ros2 param get / dump / load work, and a list of
+    # integers is refused as the wrong type
+    param = node.get_parameter('model_theta')
+    assert param.type_ == Parameter.Type.DOUBLE_ARRAY and list(param.value) == []
+    assert node.describe_parameter('model_theta').type == ParameterType.PARAMETER_DOUBLE_ARRAY
+    res = node.set_parameters([Parameter('model_theta', value=[1, 2])])[0]
+    assert not res.successful and 'type' in res.reason
 
 
 def test_safe_gains_run_as_a_hand_computed_p_controller(ros):
@@ -191,20 +201,23 @@ def test_command_is_clamped_and_dither_added(ros):
     assert u == pytest.approx(min(1.0, 1.0 + dither(T0)), abs=1e-15)
     u = probe.joint(0.3)                  # PID output -1 (clamped), then the dither, clamped
     assert u == pytest.approx(max(-1.0, -1.0 + dither(2 * T0)), abs=1e-15)
-    assert probe.node.n_saturated == (dither(T0) > 0) + (dither(2 * T0) < 0)
+    assert probe.core.n_saturated == (dither(T0) > 0) + (dither(2 * T0) < 0)
 
 
 def test_malformed_and_non_finite_joint_states_are_dropped_untouched(ros):
     probe = Probe(ros)
     probe.joint(0.099)
-    pid_u, design, cycles = probe.node._pid.u, probe.node.design, probe.node.n_cycles
+    pid_u, design, cycles = probe.core.pid.u, probe.node.design, probe.node.n_cycles
     probe.joint(math.nan, expect_command=False)
     probe.joint(math.inf, expect_command=False)
     probe.joint(0.1, name='rod', expect_command=False)
     assert probe.node.n_joint_nonfinite == 2
     assert probe.node.n_joint_malformed == 1
-    after = (probe.node._pid.u, probe.node.design, probe.node.n_cycles)
+    after = (probe.core.pid.u, probe.node.design, probe.node.n_cycles)
     assert after == (pid_u, design, cycles)
+    n = len(probe.commands)
+    probe.joint(0.1)                       # the next good sample: exactly one command
+    assert len(probe.commands) == n + 1 and probe.node.n_cycles == cycles + 1
     status = probe.status()
     assert status['joint_nonfinite'] == '2' and status['joint_malformed'] == '1'
 
@@ -217,7 +230,7 @@ def test_adaptive_gains_place_the_closed_loop_poles_of_the_identified_model(ros)
     assert probe.node.design.rule == 'safe'
     probe.cycle(0.1, theta)
     d = probe.node.design
-    assert d.rule == 'pole_placement' and probe.node.n_accepted == 1
+    assert d.rule == 'pole_placement' and probe.core.n_accepted == 1
     # oracle: python-control's closed loop of the identified model and the controller
     plant = control.tf(np.r_[0.0, theta[3:]], np.r_[1.0, theta[:3]], T0)
     ctrl = control.tf(list(d.q), np.convolve([1.0, -1.0], d.r).tolist(), T0)
@@ -241,9 +254,9 @@ def test_adaptive_gains_place_the_closed_loop_poles_of_the_identified_model(ros)
     ([math.nan, 0, 0, 0, 0, 0], 'non-finite theta'),
     ('flip', 'sign flip'),
     ('unstable', 'not integrating'),
-    ([1.0, 2.0], 'malformed theta'),
+    ('names', 'malformed model'),
 ])
-def test_wild_theta_is_rejected_with_its_reason_and_the_gains_stay(ros, wild, words):
+def test_wild_models_are_rejected_with_their_reason_and_the_gains_stay(ros, wild, words):
     theta = cylinder_theta()
     probe = Probe(ros, trust_cycles=2, max_rel_change=0.0)
     for _ in range(3):
@@ -254,23 +267,24 @@ def test_wild_theta_is_rejected_with_its_reason_and_the_gains_stay(ros, wild, wo
         wild = theta[:3] + [-v for v in theta[3:]]
     elif wild == 'unstable':
         # the resonance pair of the identified model, and a real pole at 1.05, not at 1
-        poles = np.r_[1.05, np.roots(np.r_[1.0, theta[:3]])[np.argsort(
-            -np.abs(np.roots(np.r_[1.0, theta[:3]]).imag))[:2]]]
+        roots = np.roots(np.r_[1.0, theta[:3]])
+        poles = np.r_[1.05, roots[np.argsort(-np.abs(roots.imag))[:2]]]
         wild = np.real(np.poly(poles))[1:].tolist() + theta[3:]
-    if len(wild) == 6:
-        probe.theta(wild)
+    if wild == 'names':
+        msg = model_message((probe.k - 1) * MS, theta)
+        msg.name = ['b1'] + list(msg.name[1:])
+        probe.model(msg)
     else:
-        probe.theta(wild, label='a1,b1')
-    probe.health()
+        probe.model(wild)
     probe.joint(0.1)
     assert probe.node.design.q == good.q and probe.node.design.r == good.r
-    assert words in probe.node.last_rejection
+    assert words in probe.core.last_rejection
     status = probe.status()
     assert words in status['last_rejection']
-    # a dropped message leaves the last good theta in use; a rejected model holds the gains
-    dropped = words in ('non-finite theta', 'malformed theta')
+    # a dropped message leaves the last good model in use; a rejected model holds the gains
+    dropped = words in ('non-finite theta', 'malformed model')
     assert status['source'] == ('adapted' if dropped else 'held')
-    assert probe.node.n_unstable_applied == 0
+    assert probe.core.n_unstable_applied == 0
 
 
 def test_silent_identifier_holds_the_last_good_gains(ros):
@@ -279,42 +293,29 @@ def test_silent_identifier_holds_the_last_good_gains(ros):
     for _ in range(3):
         probe.cycle(0.1, theta)
     good = probe.node.design
-    for _ in range(15):                    # no theta for 15 samples > theta_timeout
-        probe.cycle(0.1, health=False)
+    for _ in range(15):                    # no estimate for 15 samples > theta_timeout
+        probe.cycle(0.1)
     assert probe.node.design.q == good.q and probe.node.design.r == good.r
-    assert 'identifier silent' in probe.node.last_reason
+    assert 'identifier silent' in probe.core.last_reason
     status = probe.status()
     assert status['source'] == 'held' and 'identifier silent' in status['_message']
 
 
-@pytest.mark.parametrize('skip', [True, False])
-def test_a_queued_joint_state_gets_its_command_but_no_redesign(ros, skip):
-    probe = Probe(ros, trust_cycles=1, max_rel_change=0.0, overrun_skip=skip,
-                  theta_timeout=10.0, health_timeout=10.0)
-    probe.theta(cylinder_theta())
-    probe.health()
+def test_a_queued_joint_state_gets_its_command_but_no_redesign(ros):
+    probe = Probe(ros, trust_cycles=1, max_rel_change=0.0, theta_timeout=10.0)
     node = probe.node
-
-    epoch = time.time_ns()   # stamps as a realtime plant sends them (the first is no overrun)
-
-    def joint(stamp_ns):
-        msg = JointState(name=['piston'], position=[0.1], velocity=[0.0], effort=[0.0])
-        msg.header.stamp = common.ns_to_stamp(epoch + stamp_ns)
-        probe.pub_joint.publish(msg)
-    # two samples 1 s apart by stamp, handled back to back: the second one was queued
-    joint(0)
-    joint(1_000_000_000)
-    assert ros.spin_until(lambda: len(probe.commands) == 2, 5.0)
-    assert node.n_cycles == 2
-    assert node.n_retune_skipped == (1 if skip else 0)
-    assert node.n_accepted == (1 if skip else 2)
-    # a sample that comes fresh (later than half its stamp spacing) is redesigned again
-    ros.spin_for(0.05)
-    joint(1_001_000_000)
-    assert ros.spin_until(lambda: len(probe.commands) == 3, 5.0)
-    assert node.n_retune_skipped == (1 if skip else 0)
-    assert node.n_accepted == (2 if skip else 3)
-    assert int(probe.status()['retunes_skipped_overrun']) == node.n_retune_skipped
+    # the test of the arrival spacing against the stamp spacing, on given numbers
+    assert not node._overrun(0, 0)                      # the first sample
+    assert node._overrun(1_000, 1_000_000)              # handled 1 us after, stamped 1 ms
+    assert not node._overrun(2_000_000, 2_000_000)      # on time again
+    node._last_arrival = None
+    probe.model(cylinder_theta(), stamp_ns=0)
+    cycles = node.n_cycles
+    node._last_arrival = (10**18, -MS)   # the previous sample 'came' later than this one
+    probe.joint(0.1)
+    assert node.n_cycles == cycles + 1 and probe.core.n_retune_skipped == 1
+    assert probe.core.n_accepted == 0
+    assert int(probe.status()['retunes_skipped_overrun']) == 1
 
 
 def test_rule_and_gains_change_at_run_time_and_invalid_values_are_refused(ros):
@@ -338,12 +339,17 @@ def test_rule_and_gains_change_at_run_time_and_invalid_values_are_refused(ros):
     assert node.design.kp == 50.0
     for name, value, words in (('radius', 1.5, 'out of range'),
                                ('rule', 'magic', 'rule must be one of'),
-                               ('error_slow', 10, 'must be longer than error_fast'),
+                               ('white_min', 2.0, 'out of range'),
                                ('reference_frequencies', [0.5, -1.0], 'positive frequencies'),
                                ('tuning', 'model', 'needs model_theta')):
         res = node.set_parameters([Parameter(name, value=value)])[0]
         assert not res.successful and words in res.reason, (name, res.reason)
     assert node.get_parameter('tuning').value == 'manual'
+    # model_theta (typed) set at run time, then the frozen design from it
+    res = node.set_parameters([Parameter('model_theta', value=theta),
+                               Parameter('tuning', value='model')])
+    assert all(r.successful for r in res), [r.reason for r in res]
+    assert node.design.rule == 'simc' and 'frozen' in node.design.note
 
 
 def test_model_tuning_designs_once_and_freezes(ros):
@@ -366,10 +372,51 @@ def test_open_loop_sends_the_excitation_to_the_valve(ros):
     assert got == pytest.approx(want, abs=1e-12)
 
 
+def test_lockstep_holds_a_sample_until_the_estimate_of_two_samples_before(ros):
+    theta = cylinder_theta()
+    probe = Probe(ros, use_sim_time=True, trust_cycles=1, max_rel_change=0.0)
+    core = probe.core
+    assert core.lockstep and core.first_model_sample == 3
+    for _ in range(5):                       # samples 0..4: the first estimate is due at 3
+        probe.joint(0.1)
+    assert probe.gains[-1] == pytest.approx([10.0, 0.0, 0.0])
+    probe.model(theta, stamp_ns=2 * MS)      # early (before it is due): not used
+    assert probe.joint(0.1, expect_command=False) is None   # sample 5 waits for estimate 3
+    assert probe.node.counters['samples_waiting_for_model'] == 1
+    outputs = (probe.commands, probe.gains, probe.states)
+    counts = [len(out) for out in outputs]
+    probe.model(theta, stamp_ns=3 * MS)
+    assert ros.spin_until(lambda: all(len(o) > c for o, c in zip(outputs, counts)), 5.0)
+    probe.k += 1
+    state = dict(zip(STATE_LABELS, probe.states[-1]))
+    assert state['time'] == pytest.approx(5 * T0) and state['source'] == 1.0   # adapted
+    assert core.model_estimate.stamp_ns == 3 * MS
+    assert probe.gains[-1] == pytest.approx(list(core.design.gains))
+    assert core.n_model_missing == 0
+    status = probe.status()
+    assert status['sync'] == 'lockstep' and status['samples_waiting_for_model'] == '0'
+
+
+def test_a_structure_change_of_the_identifier_is_followed(ros):
+    theta = cylinder_theta()
+    probe = Probe(ros, trust_cycles=1, max_rel_change=0.0)
+    for _ in range(3):
+        probe.cycle(0.1, theta)
+    before = probe.node.design
+    probe.model(theta, delay=1)
+    probe.joint(0.1)
+    assert probe.core.n_structure_changes == 1
+    assert (probe.node.supervisor.structure.na, probe.node.supervisor.structure.d) == (3, 1)
+    assert probe.node.design.rule == 'pole_placement' and probe.node.design != before
+    status = probe.status()
+    assert 'ARX(3,3,0) -> ARX(3,3,1)' in status['last_structure_change']
+
+
 @pytest.mark.parametrize('text, words', [
     ('miac:\n  ros__parameters:\n    radius: 1.5\n', 'out of range'),
     ('miac:\n  ros__parameters:\n    rule: magic\n', 'rule must be one of'),
     ('miac:\n  ros__parameters:\n    tuning: model\n', 'needs model_theta'),
+    ('miac:\n  ros__parameters:\n    model_theta: [1, 2]\n', 'model_theta'),
     ('miac:\n  ros__parameters:\n    radius: [1, 2\n', "Couldn't parse params file"),
 ])
 def test_bad_start_up_yaml_is_one_line_and_a_non_zero_exit(tmp_path, text, words):
