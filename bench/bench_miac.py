@@ -41,9 +41,9 @@ from sensor_msgs.msg import JointState
 
 from servo_ident import demo
 from servo_ident.control.supervision import Health
+from servo_ident.loop.estimate import ModelEstimate, to_fields
 from servo_ident.nodes import common
 from servo_ident.nodes.miac import Miac
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 PARAMS = demo.DEFAULT_PARAMS
 
@@ -70,34 +70,28 @@ def bench_control_path(seconds: float) -> None:
     node = Miac(context=context, cli_args=['--ros-args', '--params-file', str(PARAMS)],
                 parameter_overrides=[Parameter('publish_state', value=True)])
     try:
-        node._on_diagnostics(_identifier_status())
         times = trace.column('time')
         positions = trace.column('position')
         theta_at = {}
         for k, theta in zip(trace.theta_k, trace.theta):
             theta_at.setdefault(int(k), theta)
-        theta_msg = Float64MultiArray()
-        theta_msg.layout.dim = [MultiArrayDimension(label=','.join(trace.theta_labels),
-                                                    size=6, stride=6)]
         joint = JointState(name=['piston'], position=[0.0], velocity=[0.0], effort=[0.0])
         callback_ns = []
         for k, (t, y) in enumerate(zip(times, positions)):
             if k in theta_at:
-                theta_msg.data = [float(v) for v in theta_at[k]]
-                node._on_theta(theta_msg)
-            if k % 500 == 0:
-                node._on_diagnostics(_identifier_status())
+                node._on_model(_model_message(int(round(t * 1e9)), theta_at[k]))
             joint.header.stamp = common.ns_to_stamp(int(round(t * 1e9)))
             joint.position[0] = float(y)
             start = time.perf_counter_ns()
             node._on_joint(joint)
             callback_ns.append(time.perf_counter_ns() - start)
-        cost = node._costs[:min(node.n_cycles, node._costs.size)]
+        core = node.core
+        cost = core._costs[:min(core.n_cycles, core._costs.size)]
         # the pieces alone, on the last model
-        sup, pid = node.supervisor, node._pid
+        sup, pid = node.supervisor, core.pid
         health = Health(excitation=1.0, trace_p=1.0)
         sup_ns, pid_ns = [], []
-        theta = node._theta
+        theta = core.newest_estimate.theta
         for _ in range(2000):
             start = time.perf_counter_ns()
             sup.step(theta, health)
@@ -111,7 +105,7 @@ def bench_control_path(seconds: float) -> None:
     print(f'\nControl path of the miac node ({len(times)} recorded cycles, {seconds:g} s of '
           f'the demo loop replayed), microseconds; the sample period is 1000 us')
     print(f'{"":34s}{"p50":>9s}{"p90":>9s}{"p99":>9s}{"max":>10s}{"n":>8s}')
-    window = int(node._costs.size)
+    window = int(node.core._costs.size)
     print(row(f'retune + guard + PID (last {window})', percentiles(cost)))
     print(row('supervisor step (rule + guard)', percentiles(np.array(sup_ns) / 1e3)))
     print(row('PID step (velocity form)', percentiles(np.array(pid_ns) / 1e3)))
@@ -119,11 +113,14 @@ def bench_control_path(seconds: float) -> None:
     print(row('in the closed loop (recorded)', percentiles(trace.column('cost_us'))))
 
 
-def _identifier_status():
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    return DiagnosticArray(status=[DiagnosticStatus(
-        name='identifier: estimator', values=[KeyValue(key='excitation_min_eig', value='1'),
-                                              KeyValue(key='trace_P', value='1')])])
+def _model_message(stamp_ns: int, theta) -> JointState:
+    """Return a healthy /servo/ident/model message of an ARX(3, 3) theta."""
+    est = ModelEstimate(stamp_ns, 3, 3, 0, np.asarray(theta, dtype=float), trace_p=1.0,
+                        excitation=1.0)
+    names, values = to_fields(est)
+    msg = JointState(name=names, position=values)
+    msg.header.stamp = common.ns_to_stamp(stamp_ns)
+    return msg
 
 
 def bench_lockstep(seconds: float, processes: bool) -> None:

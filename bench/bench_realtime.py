@@ -92,8 +92,7 @@ class TimedPlant(Plant):
 #: Callbacks timed by ``--costs`` (perf_counter around each call; cProfile's own overhead
 #: is larger than most of them), by node class.
 TIMED = {Identifier: ('_on_u', '_on_y', '_on_pair', '_publish_diagnostics'),
-         Miac: ('_on_joint', '_retune', '_on_theta', '_on_error', '_on_diagnostics',
-                '_publish_diagnostics'),
+         Miac: ('_on_joint', '_cycle', '_on_model', '_publish_diagnostics'),
          TimedPlant: ('_on_tick', '_step', '_publish_diagnostics')}
 
 
