@@ -397,6 +397,34 @@ def test_lockstep_holds_a_sample_until_the_estimate_of_two_samples_before(ros):
     assert status['sync'] == 'lockstep' and status['samples_waiting_for_model'] == '0'
 
 
+@pytest.mark.slow
+def test_lockstep_runs_without_a_vanished_identifier_after_model_wait_timeout(ros):
+    # the one wall-time path: a fault fallback, so the loop never deadlocks
+    probe = Probe(ros, use_sim_time=True, model_wait_timeout=0.05)
+    node = probe.node
+    for _ in range(5):
+        probe.joint(0.1)
+    n = len(probe.commands)
+    probe.pub_joint.publish(JointState(name=['piston'], position=[0.1],
+                                       header=probe_header(probe.k)))
+    assert ros.spin_until(lambda: len(probe.commands) > n, 30.0)   # released by the timer
+    probe.k += 1
+    assert node.counters['model_wait_timeouts'] == 1
+    assert probe.core.n_model_missing == 1
+    probe.joint(0.1)                         # no wait while the identifier stays away
+    probe.model(cylinder_theta(), stamp_ns=5 * MS)   # back: sample 7 waits for estimate 5
+    assert probe.joint(0.1) is not None
+    assert probe.joint(0.1, expect_command=False) is None      # sample 8 waits for 6
+    assert node.counters['model_wait_timeouts'] == 1
+
+
+def probe_header(k):
+    """Return the header of sample ``k``."""
+    msg = JointState()
+    msg.header.stamp = common.ns_to_stamp(k * MS)
+    return msg.header
+
+
 def test_a_structure_change_of_the_identifier_is_followed(ros):
     theta = cylinder_theta()
     probe = Probe(ros, trust_cycles=1, max_rel_change=0.0)

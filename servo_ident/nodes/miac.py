@@ -107,6 +107,8 @@ class Miac(Node):
         self.n_joint_malformed = 0
         self._y_sel = [cfg['y_joint'], 0]
         self._held: collections.deque = collections.deque()   # (stamp, y, monotonic s)
+        self._absent = False   # lockstep: a wait timed out, no estimate since: do not wait
+        self.n_wait_timeouts = 0
         self._last_arrival: Optional[tuple] = None  # (monotonic ns, stamp ns), last joint
         self._last_stamp = None
         self._next_diag: Optional[int] = None
@@ -176,7 +178,8 @@ class Miac(Node):
         """Return the core's counts and reasons and the node's dropped inputs."""
         return {**self._core.counters(), 'joint_nonfinite': self.n_joint_nonfinite,
                 'joint_malformed': self.n_joint_malformed,
-                'samples_waiting_for_model': len(self._held)}
+                'samples_waiting_for_model': len(self._held),
+                'model_wait_timeouts': self.n_wait_timeouts}
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -226,6 +229,7 @@ class Miac(Node):
             note = self._core.offer_model(est)
             if note:
                 self.get_logger().info(note)
+            self._absent = False
         self._release(force=False)
 
     def _on_joint(self, msg: JointState) -> None:
@@ -238,7 +242,7 @@ class Miac(Node):
             self.n_joint_nonfinite += 1
             return
         stamp = common.stamp_to_ns(msg.header.stamp)
-        if self._held or self._core.waiting_for_model(stamp):
+        if self._held or (not self._absent and self._core.waiting_for_model(stamp)):
             self._held.append((stamp, y, time.monotonic()))
             return
         self._cycle(stamp, y, arrival)
@@ -248,7 +252,7 @@ class Miac(Node):
         core = self._core
         while self._held:
             stamp, y, _ = self._held[0]
-            if core.waiting_for_model(stamp) and not force:
+            if core.waiting_for_model(stamp) and not (force or self._absent):
                 return
             force = False
             self._held.popleft()
@@ -296,6 +300,11 @@ class Miac(Node):
 
     def _on_wall_tick(self) -> None:
         if self._held and time.monotonic() - self._held[0][2] > self._cfg['model_wait_timeout']:
+            # the identifier is gone: run without it, and wait again once it is back
+            self.n_wait_timeouts += 1
+            self._absent = True
+            self.get_logger().warning('no estimate for the held sample within '
+                                      'model_wait_timeout: running without it')
             self._release(force=True)
         if time.monotonic() - self._wall_diag >= 1.0:
             self.publish_diagnostics()
