@@ -34,7 +34,7 @@ import sys
 import time
 from typing import Optional, Sequence
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 from numpy.testing import assert_array_equal
 import pytest
@@ -46,10 +46,10 @@ from servo_ident.estimation import ArxStructure, make_estimator
 from servo_ident.nodes import common
 from servo_ident.plant import dac_output
 from servo_ident.state_file import load_state
-from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64, Float64MultiArray
 from test_node_identifier import arx_record, joint, messages, oracle, SIGMA, T, T0
 from test_node_identifier import Rig as IdentifierRig
-from test_node_miac import cylinder_theta, Probe as MiacProbe
+from test_node_miac import cylinder_theta, model_message, Probe as MiacProbe
 from test_node_plant import Rig as PlantRig
 
 BIG = 1e300
@@ -180,53 +180,44 @@ def test_identifier_rejects_a_huge_finite_sample_without_blowing_up(ros):
 
 
 def _miac_garbage(probe):
-    """Publish garbage on each of the MIAC's four inputs; return how many went out."""
+    """Publish garbage on both of the MIAC's inputs; return what went out."""
     k = probe.k * 1_000_000
     joints = [joint_msg(k, ['piston'], [math.nan]), joint_msg(k, ['piston'], [-math.inf]),
               joint_msg(k, ['piston'], []), joint_msg(k, [], []),
               joint_msg(k, ['rod'], [0.1]), joint_msg(k, ['valve', 'piston'], [0.1])]
     for msg in joints:
         probe.pub_joint.publish(msg)
-    label = [MultiArrayDimension(label='a1,a2,a3,b1,b2,b3', size=6, stride=6)]
     good = cylinder_theta()
-    thetas = [Float64MultiArray(data=[]), Float64MultiArray(data=good[:5]),
-              Float64MultiArray(data=good + [0.0]),
-              Float64MultiArray(data=[math.nan] + good[1:]),
-              Float64MultiArray(data=good[:5] + [math.inf])]
-    for msg in thetas:
-        msg.layout.dim = label
-        probe.pub_theta.publish(msg)
-    wrong = Float64MultiArray(data=good)
-    wrong.layout.dim = [MultiArrayDimension(label='b1,b2,b3,a1,a2,a3', size=6, stride=6)]
-    probe.pub_theta.publish(wrong)
-    pub_error = probe.node.create_publisher(Float64, '/servo/ident/error', common.MONITOR_QOS)
-    return joints, thetas + [wrong], pub_error
+    nan_a, inf_b = model_message(k, good), model_message(k, good)
+    nan_a.position[0] = math.nan
+    inf_b.position[5] = math.inf
+    short, extra, swapped, no_health = (model_message(k, good) for _ in range(4))
+    short.position = list(short.position)[:-1]
+    extra.name = list(extra.name) + ['spare']
+    extra.position = list(extra.position) + [0.0]
+    swapped.name = ['b1', 'b2', 'b3', 'a1', 'a2', 'a3'] + list(swapped.name)[6:]
+    no_health.name = list(no_health.name)[:6]
+    no_health.position = list(no_health.position)[:6]
+    models = [nan_a, inf_b, short, extra, swapped, no_health]
+    for msg in models:
+        probe.pub_model.publish(msg)
+    return joints, models
 
 
 def test_miac_drops_and_counts_garbage_on_every_input_state_untouched(ros):
     probe = MiacProbe(ros)
     for i in range(20):
         probe.cycle(0.1 - 0.001 * i, theta=cylinder_theta() if i == 5 else None)
-    node = probe.node
-    ros.spin_for(0.05)
-    before = snapshot(node._pid, node._supervisor, node._theta, node.design)
+    node, core = probe.node, probe.core
+    before = snapshot(core.pid, core.supervisor, core.newest_estimate, node.design)
     cycles, n_commands = node.n_cycles, len(probe.commands)
-    joints, thetas, pub_error = _miac_garbage(probe)
-    assert ros.wait_for_subscribers(pub_error)
-    for e in (math.nan, math.inf, -math.inf):
-        pub_error.publish(Float64(data=e))
-    garbage_status = DiagnosticArray(status=[DiagnosticStatus(
-        name='some other node', values=[KeyValue(key='trace_P', value='nan')])])
-    probe.pub_diag.publish(garbage_status)
+    _miac_garbage(probe)
     assert ros.spin_until(lambda: node.n_joint_malformed + node.n_joint_nonfinite >= 6
-                          and node.n_theta_malformed + node.n_theta_nonfinite >= 6
-                          and node.n_error_nonfinite >= 3)
-    ros.spin_for(0.1)
+                          and core.n_model_malformed + core.n_model_nonfinite >= 6)
     assert (node.n_joint_nonfinite, node.n_joint_malformed) == (2, 4)
-    assert (node.n_theta_nonfinite, node.n_theta_malformed) == (2, 4)
-    assert node.n_error_nonfinite == 3
+    assert (core.n_model_nonfinite, core.n_model_malformed) == (2, 4)
     assert node.n_cycles == cycles and len(probe.commands) == n_commands
-    assert snapshot(node._pid, node._supervisor, node._theta, node.design) == before
+    assert snapshot(core.pid, core.supervisor, core.newest_estimate, node.design) == before
     # still controlling, with finite commands within the limits
     for i in range(5):
         u = probe.cycle(0.09)
@@ -239,8 +230,8 @@ def test_miac_survives_huge_positions_and_thetas(ros):
         probe.cycle(0.1, theta=cylinder_theta() if i == 3 else None)
     node = probe.node
     gains = node.design.gains
-    probe.theta([BIG] * 6)
-    probe.theta([-BIG, BIG, -BIG, 1e-300, -1e-300, BIG])
+    probe.model([BIG] * 6)
+    probe.model([-BIG, BIG, -BIG, 1e-300, -1e-300, BIG])
     for y in (BIG, -BIG, 0.1, 0.1):
         u = probe.cycle(y)
         assert math.isfinite(u) and -1.0 <= u <= 1.0
