@@ -24,29 +24,20 @@ In lockstep (``sync``; auto = ``use_sim_time``) a sample is held until the estim
 sample ``MODEL_LAG`` before it has come, so the run does not depend on message timing; only
 an identifier gone for ``model_wait_timeout`` wall seconds releases it without.
 
-Subscribes:
+Subscribes ``/servo/joint_states`` (sensor_msgs/JointState, reliable, depth 50: the position
+of joint ``y_joint``, its stamp the sample instant and the node's time base) and
+``/servo/ident/model`` (the estimates; names ``a1.., b1.., delay, lambda, trace_p,
+excitation, white_fraction, error_trend``). Publishes ``/servo/command`` (Float64, valve
+-1..1, reliable, depth 50), ``/servo/reference`` (Float64 [m]; the excitation in
+``open_loop``), ``/servo/miac/gains`` (``[kp, ki, kd]`` of the running controller),
+``/servo/miac/state`` (one record per cycle labelled in ``layout.dim[0].label``,
+:data:`STATE_LABELS`) and ``/diagnostics`` every ``diagnostics_period`` of sample time (once
+a wall second while no samples come): gains, Q and R~, decisions and rejections with their
+reasons, counts, cost median/max [us], dropped inputs.
 
-- ``/servo/joint_states``  sensor_msgs/JointState (reliable, depth 50): the measured
-  position (joint ``y_joint``); its stamp is the sample instant and the node's time base
-- ``/servo/ident/model``   sensor_msgs/JointState: the identifier's estimates (names
-  ``a1.., b1.., delay, lambda, trace_p, excitation, white_fraction, error_trend``)
-
-Publishes:
-
-- ``/servo/command``       std_msgs/Float64, valve command -1..1 (reliable, depth 50)
-- ``/servo/reference``     std_msgs/Float64, position reference [m] (the open-loop
-  excitation in ``open_loop`` mode)
-- ``/servo/miac/gains``    std_msgs/Float64MultiArray ``[kp, ki, kd]`` of the running
-  controller (parallel gains of its ``Q``; the full ``Q``, ``R~`` are on /diagnostics)
-- ``/servo/miac/state``    std_msgs/Float64MultiArray, one record per cycle, labelled in
-  ``layout.dim[0].label`` (:data:`STATE_LABELS`)
-- ``/diagnostics``         every ``diagnostics_period`` of sample time (and once a wall
-  second while no samples come): gains, the last decision and rejection with their reasons,
-  counts per reason, cost median/max [us], dropped inputs
-
-The health comes from the estimate only (the identifier's /diagnostics text is for people):
-the parameters ``identifier_status``, ``health_timeout``, ``error_fast`` and ``error_slow``
-are gone, ``white_min`` turns ``white_fraction`` into the whiteness verdict.
+The health comes from the estimate only (/diagnostics text is for people): the parameters
+``identifier_status``, ``health_timeout``, ``error_fast`` and ``error_slow`` are gone;
+``white_min`` turns ``white_fraction`` into the whiteness verdict.
 """
 
 import array
@@ -105,7 +96,6 @@ class Miac(Node):
         self._core = MiacCore(cfg)
         self.n_joint_nonfinite = 0
         self.n_joint_malformed = 0
-        self._y_sel = [cfg['y_joint'], 0]
         self._held: collections.deque = collections.deque()   # (stamp, y, monotonic s)
         self._absent = False   # lockstep: a wait timed out, no estimate since: do not wait
         self.n_wait_timeouts = 0
@@ -198,26 +188,15 @@ class Miac(Node):
                                          if k not in NODE_ONLY})
         if reason:  # checked in the on-set callback; only a race could get here
             self.get_logger().error(f'parameters not applied: {reason}')
-        if 'y_joint' in changes:
-            self._y_sel[:] = [changes['y_joint'], 0]
         self.get_logger().info(f'parameters {", ".join(sorted(changes))} changed: '
                                f'{self._core.describe()}')
 
     # -- inputs -----------------------------------------------------------------------------
 
     def _position(self, msg: JointState) -> Optional[float]:
-        joint, idx = self._y_sel
-        names = msg.name
-        if joint:
-            if idx >= len(names) or names[idx] != joint:
-                try:
-                    idx = list(names).index(joint)
-                except ValueError:
-                    return None
-                self._y_sel[1] = idx
-        if idx >= len(msg.position):
-            return None
-        return msg.position[idx]
+        joint = self._cfg['y_joint']
+        idx = list(msg.name).index(joint) if joint in msg.name else -1 if joint else 0
+        return msg.position[idx] if 0 <= idx < len(msg.position) else None
 
     def _on_model(self, msg: JointState) -> None:
         est, reason = from_fields(common.stamp_to_ns(msg.header.stamp), msg.name,
