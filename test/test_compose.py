@@ -41,9 +41,9 @@ def test_the_whole_loop_runs_in_one_process_and_stops_on_sigint(tmp_path):
             _, miac = run.status('miac: controller')
             return (all(run.status(n)[0] is not None for n in names)
                     and int(miac.get('cycles', 0)) > 500
-                    and int(miac.get('theta_received', 0)) > 0)
+                    and int(miac.get('models_received', 0)) > 0)
         # lockstep (demo.yaml): the plant only advances on the MIAC's commands, which come
-        # from the same process; theta from the identifier reaches the MIAC
+        # from the same process; the identifier's estimates reach the MIAC
         assert run.spin_until(closed, 60.0), run.log('compose').read_text()
         proc = run.procs['compose']
         proc.send_signal(signal.SIGINT)
