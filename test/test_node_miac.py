@@ -22,6 +22,7 @@ timeouts only bound a failure). The oracles are hand-computed control laws, pyth
 closed loop of the identified model and the pure signal generators.
 """
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -34,7 +35,8 @@ from rclpy.parameter import Parameter
 from rosutil import assert_one_line_error, start_with_params_file
 from sensor_msgs.msg import JointState
 
-from servo_ident.loop.estimate import ModelEstimate, to_fields
+from servo_ident.loop.estimate import from_fields, ModelEstimate, to_fields
+from servo_ident.loop.miac import MiacCore
 from servo_ident.nodes import common
 from servo_ident.nodes.miac import Miac, SPECS, STATE_LABELS
 from servo_ident.signals import Prbs, Sine
@@ -395,6 +397,48 @@ def test_lockstep_holds_a_sample_until_the_estimate_of_two_samples_before(ros):
     assert core.n_model_missing == 0
     status = probe.status()
     assert status['sync'] == 'lockstep' and status['samples_waiting_for_model'] == '0'
+
+
+def test_lockstep_commands_do_not_depend_on_when_the_estimates_arrive(ros):
+    # the node gets the estimate of sample k - 2 just before or just after sample k (seeded
+    # coin), on another topic; the oracle is a bare core on the same plant, offered each
+    # estimate only when its sample waits for it
+    theta = np.array(cylinder_theta())
+    probe = Probe(ros, use_sim_time=True, trust_cycles=3, max_rel_change=0.2,
+                  dither='prbs', dither_amplitude=0.02, dither_clock=0.003)
+    oracle = MiacCore(probe.core.config)
+    a, b = theta[:3], theta[3:]
+
+    def estimate_of(k):
+        return model_message(k * MS, theta * (1 + 1e-3 * math.sin(k)))
+
+    def plant(ys, us):
+        return float(-a @ np.array(ys[:-4:-1]) + b @ np.array(us[:-4:-1]))
+
+    rng = np.random.default_rng(5)
+    ys, us = [0.1] * 3, [0.0] * 3
+    for k in range(60):
+        joint = JointState(name=['piston'], position=[ys[-1]], header=probe_header(k))
+        n = len(probe.commands)
+        first = [joint] if rng.random() < 0.5 else []      # the sample before its estimate
+        for msg in first + ([estimate_of(k - 2)] if k >= 5 else []) + [joint][len(first):]:
+            (probe.pub_joint if msg is joint else probe.pub_model).publish(msg)
+        assert ros.spin_until(lambda: len(probe.commands) > n, 5.0)
+        us.append(probe.commands[-1])
+        ys.append(plant(ys, us))
+    oys, ous, pending = [0.1] * 3, [0.0] * 3, 3
+    for k in range(60):
+        while oracle.waiting_for_model(k * MS):
+            msg = estimate_of(pending)
+            est, _ = from_fields(k, msg.name, msg.position)
+            oracle.offer_model(dataclasses.replace(est, stamp_ns=pending * MS))
+            pending += 1
+        ous.append(oracle.step(k * MS, oys[-1]).command)
+        oys.append(plant(oys, ous))
+    assert us == ous                               # bit for bit
+    counts = probe.core.counters()
+    assert counts['accepted_cycles'] > 20 and counts['redesigns_without_their_model'] == 0
+    assert probe.node.counters['model_wait_timeouts'] == 0
 
 
 @pytest.mark.slow
