@@ -573,6 +573,9 @@ class MiacCore:
         now = self._stamps[-1] if self._stamps else 0
         timeout = self._cfg['theta_timeout']
         if est is not None and (now - est.stamp_ns) * 1e-9 > timeout:
+            if self._cfg['tuning'] != 'adaptive':   # frozen gains: nothing to predict with
+                self._radius = math.nan
+                return
             self._hold(f'rejected: no model for {(now - est.stamp_ns) * 1e-9:.3g} s '
                        f'(identifier silent, theta_timeout {timeout:g} s)')
             return
@@ -635,8 +638,7 @@ class MiacCore:
         self.last_reason = self._decision_reason = reason
         self.n_rejected += 1
         self._note_rejection(reason)
-        if self._cfg['tuning'] == 'adaptive':
-            self._source = 'safe' if self._design is self._supervisor.safe else 'held'
+        self._source = 'safe' if self._design is self._supervisor.safe else 'held'
 
     def _note_rejection(self, reason: str) -> None:
         self.last_rejection = reason

@@ -285,7 +285,8 @@ class Miac(Node):
             self.get_logger().warning('no estimate for the held sample within '
                                       'model_wait_timeout: running without it')
             self._release(force=True)
-        if time.monotonic() - self._wall_diag >= 1.0:
+        if self._core.n_cycles == self._cycles_at_diag \
+                and time.monotonic() - self._wall_diag >= 1.0:   # only while no samples come
             self.publish_diagnostics()
 
     def publish_diagnostics(self) -> None:
