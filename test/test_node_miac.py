@@ -320,6 +320,21 @@ def test_a_queued_joint_state_gets_its_command_but_no_redesign(ros):
     assert int(probe.status()['retunes_skipped_overrun']) == 1
 
 
+def test_diagnostics_go_out_on_sample_time(ros):
+    probe = Probe(ros, diagnostics_period=0.005)
+    stamps = []
+    probe.ros.probe('stamps').create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda m: stamps.append(common.stamp_to_ns(m.header.stamp)), common.DIAGNOSTICS_QOS)
+    # both the probe's and this subscription matched before the first sample
+    assert ros.spin_until(lambda: probe.node._pub_diag.get_subscription_count() >= 2)
+    for _ in range(16):
+        probe.joint(0.1)
+    assert ros.spin_until(lambda: len(stamps) >= 3, 5.0)
+    assert stamps[:3] == [5 * MS, 10 * MS, 15 * MS]     # every 5 samples, sample-stamped
+    assert int(probe.statuses[-1]['cycles']) == 16
+
+
 def test_rule_and_gains_change_at_run_time_and_invalid_values_are_refused(ros):
     theta = cylinder_theta()
     probe = Probe(ros, trust_cycles=1, max_rel_change=0.0)
