@@ -32,6 +32,7 @@ import numpy as np
 import pytest
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
 from rosutil import assert_one_line_error, start_with_params_file
 from sensor_msgs.msg import JointState
 
@@ -174,6 +175,33 @@ def test_shipped_yaml_declares_every_parameter_with_a_description(ros):
     assert node.describe_parameter('model_theta').type == ParameterType.PARAMETER_DOUBLE_ARRAY
     res = node.set_parameters([Parameter('model_theta', value=[1, 2])])[0]
     assert not res.successful and 'type' in res.reason
+
+
+def test_empty_array_parameters_survive_get_dump_and_load_over_the_services(ros, tmp_path):
+    # what `ros2 param get / dump / load` do: the parameter services of the running node
+    node = ros.add(Miac, cli_args=['--ros-args', '--params-file', CONFIG])
+    client = AsyncParameterClient(ros.probe('param_client'), 'miac')
+    assert ros.spin_until(lambda: client.services_are_ready(), 10.0)
+
+    def call(future):
+        assert ros.spin_until(future.done, 10.0)
+        return future.result()
+
+    got = call(client.get_parameters(['model_theta', 'reference_frequencies'])).values
+    assert [v.type for v in got] == [ParameterType.PARAMETER_DOUBLE_ARRAY] * 2
+    assert list(got[0].double_array_value) == [] and list(got[1].double_array_value) == [
+        0.2, 0.5, 1.0]
+    dumped = tmp_path / 'miac.yaml'              # a dump of the two, loaded back
+    dumped.write_text('miac:\n  ros__parameters:\n    model_theta: []\n'
+                      '    reference_frequencies: [0.25, 0.5]\n')
+    results = call(client.load_parameter_file(str(dumped))).results
+    assert [r.successful for r in results] == [True, True], [r.reason for r in results]
+    assert list(node.get_parameter('reference_frequencies').value) == [0.25, 0.5]
+    assert node.get_parameter('model_theta').type_ == Parameter.Type.DOUBLE_ARRAY
+    # `ros2 param set /miac model_theta "[]"` (an untyped empty list) keeps the type too
+    res = call(client.set_parameters([Parameter('model_theta', value=[])])).results[0]
+    assert res.successful and node.get_parameter('model_theta').type_ == \
+        Parameter.Type.DOUBLE_ARRAY
 
 
 def test_safe_gains_run_as_a_hand_computed_p_controller(ros):

@@ -402,9 +402,24 @@ class DoubleArraySpec(ParamSpec):
 
 
 def declare_typed(node: Node, specs: Iterable[ParamSpec]) -> None:
-    """Like :func:`declare`, with :class:`DoubleArraySpec` declared by its own rule."""
+    """
+    Like :func:`declare`, with :class:`DoubleArraySpec` declared by its own rule.
+
+    An empty list carries no element type: ``ros2 param load`` of a dump reads ``[]`` as a
+    bool array, which a DOUBLE_ARRAY parameter would refuse. A pre-set callback turns an
+    empty array of any type for these parameters into an empty DOUBLE_ARRAY.
+    """
+    arrays = set()
     for spec in specs:
         if isinstance(spec, DoubleArraySpec):
             spec.declare_on(node)
+            arrays.add(spec.name)
         else:
             node.declare_parameter(spec.name, spec.default, spec.descriptor())
+    if arrays:
+        def empty_as_double(params):
+            return [Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [])
+                    if p.name in arrays and p.type_ != Parameter.Type.DOUBLE_ARRAY
+                    and p.type_.name.endswith('_ARRAY') and len(p.value) == 0 else p
+                    for p in params]
+        node.add_pre_set_parameters_callback(empty_as_double)
