@@ -358,9 +358,9 @@ def test_diagnostics_go_out_on_sample_time(ros):
     assert ros.spin_until(lambda: probe.node._pub_diag.get_subscription_count() >= 2)
     for _ in range(16):
         probe.joint(0.1)
-    assert ros.spin_until(lambda: len(stamps) >= 3, 5.0)
+    assert ros.spin_until(lambda: len(stamps) >= 3 and len(probe.statuses) >= 3, 5.0)
     assert stamps[:3] == [5 * MS, 10 * MS, 15 * MS]     # every 5 samples, sample-stamped
-    assert int(probe.statuses[-1]['cycles']) == 16
+    assert [int(s['cycles']) for s in probe.statuses[:3]] == [6, 11, 16]
 
 
 def test_rule_and_gains_change_at_run_time_and_invalid_values_are_refused(ros):

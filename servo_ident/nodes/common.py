@@ -392,6 +392,10 @@ class DoubleArraySpec(ParamSpec):
     ``[]`` it keeps its type, so ``ros2 param get``, dump and load work while it is empty.
     """
 
+    def refuse(self, value: Any) -> Optional[str]:
+        """Return why ``value`` is refused; None (declared, not set yet) passes."""
+        return None if value is None else super().refuse(value)
+
     def declare_on(self, node: Node) -> None:
         """Declare the parameter on ``node`` as a DOUBLE_ARRAY (overrides apply)."""
         param = node.declare_parameter(self.name, Parameter.Type.DOUBLE_ARRAY,
