@@ -316,6 +316,11 @@ def test_lockstep_waits_for_a_late_first_estimate_and_ignores_early_ones():
     core.offer_model(estimate(core.first_model_sample * MS, cylinder_theta()))
     assert not core.waiting_for_model(stamp)
     assert not MiacCore(config()).waiting_for_model(0)    # realtime never waits
+    frozen = MiacCore(config(sync='lockstep', tuning='model',
+                             model_theta=cylinder_theta().tolist()))
+    for k in range(20):                  # frozen gains: the estimate feeds the radius only
+        assert not frozen.waiting_for_model(k * MS)
+        frozen.step(k * MS, 0.1)
 
 
 def test_gains_predicted_unstable_with_their_model_are_never_applied():
