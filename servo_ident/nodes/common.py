@@ -395,17 +395,19 @@ class TypedArraySpec(ParamSpec):
 
     array_type: Parameter.Type = Parameter.Type.DOUBLE_ARRAY
 
+    def refuse(self, value: Any) -> Optional[str]:
+        """Return why ``value`` is refused; None (declared, not set yet) passes."""
+        return None if value is None else super().refuse(value)
 
-def configure_typed(node: Node, specs: Sequence[ParamSpec],
-                    cross_check: Callable[[Mapping[str, Any]], Optional[str]],
-                    config_problem: Callable[[Mapping[str, Any]], Optional[str]]) -> dict:
+
+def declare_typed(node: Node, specs: Iterable[ParamSpec]) -> None:
     """
-    Like :func:`configure`, declaring each :class:`TypedArraySpec` with its static type.
+    Like :func:`declare`, declaring each :class:`TypedArraySpec` with its static type.
 
     An override of ``[]`` (a params file, a dump) arrives untyped; such a parameter is set to
     its typed default. A pre-set callback (:func:`coerce_typed_arrays`) types later sets.
     """
-    node.add_on_set_parameters_callback(on_set_validator(specs, cross_check=cross_check))
+    specs = list(specs)
     typed = {s.name: s for s in specs if isinstance(s, TypedArraySpec)}
     for spec in specs:
         if spec.name not in typed:
@@ -417,7 +419,16 @@ def configure_typed(node: Node, specs: Sequence[ParamSpec],
                                                     list(spec.default))])[0]
             if not result.successful:
                 raise ValueError(result.reason)
-    node.add_pre_set_parameters_callback(lambda params: coerce_typed_arrays(typed, params))
+    if typed:
+        node.add_pre_set_parameters_callback(lambda params: coerce_typed_arrays(typed, params))
+
+
+def configure_typed(node: Node, specs: Sequence[ParamSpec],
+                    cross_check: Callable[[Mapping[str, Any]], Optional[str]],
+                    config_problem: Callable[[Mapping[str, Any]], Optional[str]]) -> dict:
+    """Like :func:`configure`, with the arrays declared by :func:`declare_typed`."""
+    node.add_on_set_parameters_callback(on_set_validator(specs, cross_check=cross_check))
+    declare_typed(node, specs)
     cfg = values(node, specs)
     problem = config_problem(cfg)
     if problem:
