@@ -169,12 +169,14 @@ def test_shipped_yaml_declares_every_parameter_with_a_description(ros):
             value = list(value)
         assert value == shipped[spec.name], spec.name
     # the empty array keeps its type: ros2 param get / dump / load work, and a list of
-    # integers is refused as the wrong type
+    # integers is taken as doubles (ros2 param set /miac model_theta "[1, 2]")
     param = node.get_parameter('model_theta')
     assert param.type_ == Parameter.Type.DOUBLE_ARRAY and list(param.value) == []
     assert node.describe_parameter('model_theta').type == ParameterType.PARAMETER_DOUBLE_ARRAY
     res = node.set_parameters([Parameter('model_theta', value=[1, 2])])[0]
-    assert not res.successful and 'type' in res.reason
+    assert res.successful, res.reason
+    param = node.get_parameter('model_theta')
+    assert param.type_ == Parameter.Type.DOUBLE_ARRAY and list(param.value) == [1.0, 2.0]
 
 
 def test_empty_array_parameters_survive_get_dump_and_load_over_the_services(ros, tmp_path):
