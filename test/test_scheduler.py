@@ -171,9 +171,9 @@ def test_health_window_counts_only_the_last_window_samples():
     assert h.skipped_fraction == pytest.approx(0.5) and h.level()[0] == WARN
 
 
-@pytest.mark.parametrize('kw', [dict(window=0), dict(window=2.5), dict(warn_fraction=0.0),
-                                dict(warn_fraction=0.2, error_fraction=0.1),
-                                dict(error_fraction=1.5)])
+@pytest.mark.parametrize('kw', [{'window': 0}, {'window': 2.5}, {'warn_fraction': 0.0},
+                                {'warn_fraction': 0.2, 'error_fraction': 0.1},
+                                {'error_fraction': 1.5}])
 def test_invalid_thresholds_are_refused(kw):
     with pytest.raises(ValueError):
         HealthThresholds(**kw)
