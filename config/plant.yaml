@@ -20,7 +20,12 @@ plant:
     lockstep_wait: 10.0         # [run time] lockstep: wall s to wait at start for a joint-state
                                 # subscriber and a command publisher
     publish_pressures: true     # [run time] publish /servo/pressure_a, /servo/pressure_b
-    diagnostics_period: 0.5     # [run time] plant s between /diagnostics (>= 1 per wall s)
+    diagnostics_period: 0.5     # [run time] plant s between /diagnostics (realtime: and
+                                # >= 1 per wall s; lockstep: on sample time only)
+    health_window: 1000         # [run time] samples in the sliding window of the health level
+    health_warn_fraction: 0.01  # [run time] /diagnostics WARN once late (lockstep: timed-out)
+                                # or skipped samples reach this fraction of the window
+    health_error_fraction: 0.1  # [run time] ... ERROR at this fraction (>= the warn fraction)
     record: ''                  # rosbag2 directory of what the plant publishes; '' = off
 
     # --- supply and tank (plant.md eq. 5) --------------------------------------------------

@@ -33,7 +33,8 @@ from rosutil import assert_one_line_error, start_with_params_file
 from sensor_msgs.msg import FluidPressure, JointState
 
 from servo_ident.nodes import common
-from servo_ident.nodes.plant import Plant, SPECS
+from servo_ident.nodes.plant import Plant
+from servo_ident.nodes.plant_config import SPECS
 from servo_ident.plant import dac_output, initial_state, PlantParams, TestStand
 # (flake8-import-order sorts servo_ident alphabetically among the third-party packages)
 from std_msgs.msg import Float64
@@ -195,8 +196,10 @@ def test_non_finite_commands_are_dropped_and_counted(ros):
     def policy(k, msg):
         return bad.get(k, 0.2 if k < 10 else -0.2)
 
-    # command_timeout well above the 3 x 0.05 s waited out, so the watchdog stays out of it
-    rig = Rig(ros, policy=policy, mode='lockstep', lockstep_timeout=0.05, command_timeout=1.0)
+    # command_timeout well above the 3 x 0.05 s waited out, so the watchdog stays out of it;
+    # lockstep diagnostics go out on sample time: every 10 samples here
+    rig = Rig(ros, policy=policy, mode='lockstep', lockstep_timeout=0.05, command_timeout=1.0,
+              diagnostics_period=0.01)
     rig.spin_until_samples(30)
     applied = [m.position[0] for m in rig.applied[:30]]
     # the non-finite answers are no command: those samples time out and hold 0.2
@@ -216,7 +219,7 @@ def test_realtime_stamps_zoh_and_speed(ros):
     rig.spin_until_samples(400, timeout=20.0)
     stamps = check_stamps(rig, 400)
     # stamps are the node's start time plus k T_s
-    assert stamps[0] % TS_NS == rig.node._t0_ns % TS_NS
+    assert stamps[0] % TS_NS == rig.node.stamp_origin_ns % TS_NS
     applied = np.array([m.position[0] for m in rig.applied[:400]])
     assert set(applied) <= {0.0, dac_output(0.5, 16)}
     first = int(np.argmax(applied > 0))
@@ -237,13 +240,15 @@ def test_realtime_watchdog_centres_the_valve(ros):
     assert ros.spin_until(lambda: rig.node.watchdog_active, timeout=5.0)
     ros.spin_for(0.05)
     rig.spin_until_samples(rig.node.stand.k)       # every published sample has arrived
-    applied = [m.position[0] for m in rig.applied]
+    # by sample index k = (stamp - origin) / T_s: a loaded machine may skip samples
+    applied = {(stamp_ns(m) - rig.node.stamp_origin_ns) // TS_NS: m.position[0]
+               for m in rig.applied}
     last = rig.node.last_command_sample
-    first_zero = applied.index(0.0, last)
+    first_zero = min(k for k, u in applied.items() if k > last and u == 0.0)
     # held for command_timeout / T_s = 50 samples after the last command's sample
     assert first_zero - last == 50
-    assert set(applied[last:first_zero]) == {dac_output(0.4, 16)}
-    assert set(applied[first_zero:]) == {0.0}
+    assert {u for k, u in applied.items() if last <= k < first_zero} == {dac_output(0.4, 16)}
+    assert {u for k, u in applied.items() if k >= first_zero} == {0.0}
     assert rig.node.n_watchdog == 1
     assert ros.spin_until(lambda: 'watchdog' in (rig.status()[0].message
                                                  if rig.status()[0] else ''), timeout=3.0)

@@ -51,6 +51,16 @@ def test_due_returns_every_sample_whose_deadline_has_passed_with_closed_form_sta
     assert s.next_deadline_ns() == at(5)
 
 
+def test_start_at_moves_sample_0_before_the_loop_runs_and_not_after():
+    s = realtime()
+    s.start_at(at(500), stamp_origin_ns=42)
+    assert s.due(at(499)) == []
+    assert [(t.k, t.stamp_ns) for t in s.due(at(501))] == [(0, 42), (1, 42 + T)]
+    assert s.n_skipped == 0
+    with pytest.raises(RuntimeError):
+        s.start_at(at(900))
+
+
 def test_each_sample_holds_the_latest_command_that_arrived_by_its_deadline():
     s = realtime()
     s.due(at(0))
@@ -262,10 +272,30 @@ def test_lockstep_timeouts_drive_the_health_level():
     now = 0
     for k in range(100):
         s.published(now)
-        if k % 10 == 0:
+        if k % 10 == 5:
             now += 1000
             s.check_timeout(now)
         else:
             s.command(0.0, now)
     assert s.n_timeouts == 10
     assert s.health.late_fraction == pytest.approx(0.1) and s.health.level()[0] == ERROR
+
+
+def test_lockstep_timeouts_while_the_watchdog_holds_do_not_count_as_late():
+    th = HealthThresholds(window=100, warn_fraction=0.01, error_fraction=0.1)
+    s = LockstepScheduler(T, 3 * T, 1000, thresholds=th)
+    s.published(0)
+    s.check_timeout(1000)                     # before any command: not counted
+    assert s.n_timeouts == 1 and s.health.late_fraction == 0.0
+    s.published(1000)
+    assert s.command(0.1, 1500) is None       # the late answer to sample 0: stale
+    assert s.command(0.1, 1600).k == 1        # the answer to sample 1
+    now = 2000
+    for _ in range(50):                       # then the controller dies
+        s.published(now)
+        now += 1000
+        s.check_timeout(now)
+    # silence (k - 1) T_s + waited reaches 3 ms at sample 4, which trips and counts: the
+    # late samples are 2, 3, 4; the 47 timeouts after it are not late
+    assert s.n_timeouts == 51 and s.n_watchdog == 1
+    assert s.health.late_fraction == pytest.approx(0.03)

@@ -62,12 +62,15 @@ Health (:class:`HealthMonitor`)
     command was late (realtime) or timed out (lockstep), and the fraction of skipped
     samples. The level is ERROR when either reaches ``error_fraction``, else WARN when either
     reaches ``warn_fraction``, else OK. Before the window has filled, the samples not yet
-    run count as on time (a single early late sample is not 100 %).
+    run count as on time (a single early late sample is not 100 %). As with the realtime
+    late count, no sample counts before the first command or while the watchdog holds the
+    valve (the controller is absent, which the watchdog reports); ``n_timeouts`` counts
+    every timeout.
 """
 
 from collections import deque
 from dataclasses import dataclass
-from typing import List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 OK, WARN, ERROR = 0, 1, 2
 """Health levels, the values of diagnostic_msgs/DiagnosticStatus."""
@@ -225,6 +228,16 @@ class _Scheduler:
             self.n_watchdog += 1
         return SAFE_COMMAND, tripped
 
+    def counters(self) -> Dict[str, Any]:
+        """Return the counters and the health, by their /diagnostics names."""
+        level, _ = self.health.level()
+        return {'sample': self.k, 'health': LEVEL_NAMES[level],
+                'watchdog_active': self.watchdog_active, 'watchdog_trips': self.n_watchdog,
+                'commands': self.n_commands, 'late_commands': self.n_late,
+                'skipped_samples': self.n_skipped, 'lockstep_timeouts': self.n_timeouts,
+                'stale_commands': self.n_stale, 'late_fraction': self.health.late_fraction,
+                'skipped_fraction': self.health.skipped_fraction}
+
     @property
     def silence_ns(self) -> int:
         """Return the watchdog's silence at the next sample [ns]."""
@@ -261,6 +274,18 @@ class RealtimeScheduler(_Scheduler):
             raise ValueError(f'max_catch_up must be at least 1, got {max_catch_up}')
         self.max_catch_up = int(max_catch_up)
         self._pending: deque = deque()   # (arrival_ns, command) not yet taken by a sample
+
+    def start_at(self, start_ns: int, stamp_origin_ns: Optional[int] = None) -> None:
+        """
+        Move sample 0 to ``start_ns`` (and its stamp to ``stamp_origin_ns``) before it runs.
+
+        For a caller whose loop begins later than it built the scheduler (a node is built,
+        then spun): the time in between is not a stretch of skipped samples.
+        """
+        if self.k != 0:
+            raise RuntimeError('start_at: the loop has already run')
+        self.start_ns = int(start_ns)
+        self.stamp_origin_ns = self.start_ns if stamp_origin_ns is None else int(stamp_origin_ns)
 
     def command(self, command: float, now_ns: int) -> None:
         """Take a valid command that arrived at ``now_ns``; samples due after it apply it."""
@@ -372,10 +397,11 @@ class LockstepScheduler(_Scheduler):
 
     def _advance(self, late: bool) -> Tick:
         self.awaiting = False
+        counted = late and self.n_commands > 0 and not self.watchdog_active
         command, tripped = self._command_for(self.k)
         if self.watchdog_active:
             self._owed = 0  # the controller counts as absent: nothing it sent is owed
-        self.health.record(late)
+        self.health.record(counted)
         tick = Tick(self.k, self.stamp_ns(self.k), command, late=late, tripped=tripped)
         self.k += 1
         return tick
