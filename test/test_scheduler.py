@@ -130,7 +130,7 @@ def test_realtime_watchdog_centres_after_command_timeout_samples_and_releases():
     commands = [t.command for t in ticks]
     # held over samples 1..50, centred from sample 51 = 1 + 50: silence (k - 1) T_s >= 50 T_s
     assert commands[:50] == [0.4] * 50 and commands[50:] == [0.0] * 150
-    assert [t.k for t in ticks if t.tripped] == [51]
+    assert [(t.k, t.silence_ns) for t in ticks if t.tripped] == [(51, 50 * T)]
     assert s.watchdog_active and s.n_watchdog == 1
     # samples 2..51 are late (51 trips the watchdog); while it holds the valve, none counts
     assert s.n_late == 50
@@ -259,6 +259,7 @@ def test_lockstep_watchdog_counts_the_time_waited_in_timeouts():
     # 2 T_s + 20 ms >= 20 ms -> centred (after 2 timeouts, not after 20 samples)
     assert [t.command for t in ticks] == [0.25, 0.0, 0.0, 0.0, 0.0]
     assert [t.tripped for t in ticks] == [False, True, False, False, False]
+    assert ticks[1].silence_ns == 2 * T + 20 * T
     assert s.n_watchdog == 1 and s.watchdog_active
     # an answer releases it and applies at once
     s.published(now)

@@ -168,7 +168,7 @@ class Tick:
 
     ``late`` says the sample's command did not come in time (realtime: none arrived in the
     sample period; lockstep: the wait timed out); ``tripped`` that the watchdog tripped at
-    this sample (report it once).
+    this sample (report it once), after ``silence_ns`` without a valid command.
     """
 
     k: int
@@ -176,6 +176,7 @@ class Tick:
     command: float
     late: bool = False
     tripped: bool = False
+    silence_ns: int = 0
 
 
 class _Scheduler:
@@ -217,16 +218,16 @@ class _Scheduler:
         self._waited_ns = 0
         self.watchdog_active = False
 
-    def _command_for(self, k: int) -> Tuple[float, bool]:
-        """Return ``(command, tripped)`` for sample ``k``, applying the watchdog."""
+    def _tick(self, k: int, late: bool) -> Tick:
+        """Return sample ``k``'s tick: the held command or, after the silence limit, 0."""
         silence = (k - self.last_command_k) * self.sample_time_ns + self._waited_ns
         if silence < self.command_timeout_ns:
-            return self.held, False
+            return Tick(k, self.stamp_ns(k), self.held, late, False, silence)
         tripped = not self.watchdog_active
         if tripped:
             self.watchdog_active = True
             self.n_watchdog += 1
-        return SAFE_COMMAND, tripped
+        return Tick(k, self.stamp_ns(k), SAFE_COMMAND, late, tripped, silence)
 
     def counters(self) -> Dict[str, Any]:
         """Return the counters and the health, by their /diagnostics names."""
@@ -326,11 +327,10 @@ class RealtimeScheduler(_Scheduler):
         had_commands = self.n_commands > 0
         fresh = self._take_until(k)
         late = had_commands and not fresh and not self.watchdog_active
-        command, tripped = self._command_for(k)
         if late:
             self.n_late += 1
         self.health.record(late)
-        return Tick(k, self.stamp_ns(k), command, late=late, tripped=tripped)
+        return self._tick(k, late)
 
 
 class LockstepScheduler(_Scheduler):
@@ -398,10 +398,9 @@ class LockstepScheduler(_Scheduler):
     def _advance(self, late: bool) -> Tick:
         self.awaiting = False
         counted = late and self.n_commands > 0 and not self.watchdog_active
-        command, tripped = self._command_for(self.k)
+        tick = self._tick(self.k, late)
         if self.watchdog_active:
             self._owed = 0  # the controller counts as absent: nothing it sent is owed
         self.health.record(counted)
-        tick = Tick(self.k, self.stamp_ns(self.k), command, late=late, tripped=tripped)
         self.k += 1
         return tick

@@ -235,9 +235,24 @@ def run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Sequen
     Each node reads its own section of the params file (by node name). What composing
     saves is the process boundary between them: their messages to each other stay in the
     process and one executor wakes up per sample instead of one per node.
+
+    Ctrl-C (or SIGTERM) is a normal way to stop, wherever it lands: during start-up,
+    between construction and spin, in the spin or in the clean-up after it. Each of those
+    ends quietly with exit 0 (no traceback, no [FATAL] line): KeyboardInterrupt,
+    ExternalShutdownException, and the RuntimeError (RCLError) a wait set or an executor
+    raises once the context is gone. The nodes are still closed and destroyed.
     """
+    try:
+        return _run_nodes(node_classes, args, prog, executor_factory)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0  # a second Ctrl-C during the clean-up
+
+
+def _run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Sequence[str]],
+               prog: str, executor_factory: Optional[Callable[[], Executor]]) -> int:
     rclpy.init(args=args)
-    nodes = []
+    nodes: list = []
+    executor = None
     try:
         where = ''
         try:
@@ -246,35 +261,41 @@ def run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Sequen
                     where = f'{getattr(node_class, "executable", node_class.__name__)}: '
                 nodes.append(node_class())
         except (ParameterException, ValueError, TypeError) as exc:
+            if not rclpy.ok():  # a Ctrl-C surfacing as one of these (numba's JIT wraps it)
+                return 0
             print(f'{prog}: error: {where}{one_line(exc)}', file=sys.stderr)
             return 2
-        except (KeyboardInterrupt, ExternalShutdownException):
-            return 0
-        except Exception:
-            if not rclpy.ok():  # Ctrl-C / SIGTERM during start-up, seen wrapped by numba's JIT
-                return 0
-            raise
         executor = (executor_factory or SingleThreadedExecutor)()
         for node in nodes:
             executor.add_node(node)
         freeze_start_up_objects()
-        try:
-            executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        except RuntimeError:
-            # rclpy's executors check the context, then build a wait set on it: a SIGINT
-            # between the two comes out as RCLError ('context is not valid'), not as
-            # ExternalShutdownException (seen once at Ctrl-C in a clean-clone layout check)
-            if rclpy.ok():
-                raise
-        finally:
-            executor.shutdown()
+        executor.spin()
         return 0
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    except Exception:
+        # Ctrl-C / SIGTERM seen wrapped (numba's JIT during start-up) or as the RCLError
+        # ('context is not valid') of a wait set built on a context that SIGINT has just
+        # shut down (rclpy's executors check the context, then build the wait set)
+        if not rclpy.ok():
+            return 0
+        raise
     finally:
-        destroy(*nodes)
+        _quietly(executor.shutdown if executor is not None else None)
+        _quietly(lambda: destroy(*nodes))
         if rclpy.ok():
             rclpy.shutdown()
+
+
+def _quietly(call: Optional[Callable[[], Any]]) -> None:
+    """Call ``call``; a RuntimeError raised once the context is shut down is no error."""
+    if call is None:
+        return
+    try:
+        call()
+    except RuntimeError:
+        if rclpy.ok():
+            raise
 
 
 EXECUTORS = ('events', 'single')
@@ -348,9 +369,10 @@ def main_with_executor_option(node_class: Callable[..., Node], description: str,
 def executor_parser(prog: str, description: str) -> argparse.ArgumentParser:
     """Return an argument parser with the nodes' ``--executor events|single`` option."""
     parser = argparse.ArgumentParser(prog=prog, description=description)
-    parser.add_argument('--executor', choices=EXECUTORS, default='events',
-                        help="events (default, fastest) or single (rclpy's "
-                        'SingleThreadedExecutor)')
+    parser.add_argument('--executor', choices=EXECUTORS, default='single',
+                        help="single (default: rclpy's SingleThreadedExecutor) or events "
+                        '(the EventsExecutor: faster dispatch, but in the Jazzy wheels a '
+                        'node on it stopped answering parameter requests after ~15 s)')
     return parser
 
 

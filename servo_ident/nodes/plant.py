@@ -209,6 +209,11 @@ class Plant(Node):
 
     def _apply(self, tick: sch.Tick) -> None:
         """Hold the tick's command over its sample; publish what the D/A applied."""
+        if tick.tripped:
+            self.get_logger().warning(
+                f'no command for {tick.silence_ns * 1e-9:.3f} s (command_timeout '
+                f'{self._cfg["command_timeout"]:g} s) at t = {self.stand.t:.4f} s: valve '
+                f'centred')
         self._applied_msg.header.stamp = common.ns_to_stamp(tick.stamp_ns)
         self._applied_msg.position[0] = self._rig.write(tick.command)
         self._pub_applied.publish(self._applied_msg)
@@ -222,11 +227,7 @@ class Plant(Node):
         if self._sched.watchdog_active == self._watchdog_reported:
             return
         self._watchdog_reported = self._sched.watchdog_active
-        if self._watchdog_reported:
-            self.get_logger().warning(
-                f'no command for command_timeout ({self._cfg["command_timeout"]:g} s) at '
-                f't = {self.stand.t:.4f} s: valve centred')
-        else:
+        if not self._watchdog_reported:
             self.get_logger().info(f'commands again at t = {self.stand.t:.4f} s: watchdog '
                                    f'released')
 

@@ -1,0 +1,53 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Ctrl-C ends every node process cleanly: exit 0, no traceback, no [FATAL] line.
+
+Each node runs as ``python -m servo_ident.nodes.<node>`` (this tree, on PYTHONPATH), is
+interrupted once it has logged its constructor's last line, right away or after spinning a
+while, and must leave nothing on stderr that looks like a crash.
+"""
+
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+import pytest
+from rosutil import interrupt_when_ready
+
+ROOT = Path(__file__).resolve().parents[1]
+READY = {
+    'plant': 'physics ready',       # the constructor's last log line, per node
+    'identifier': 'identifying',
+    'miac': '[miac]',
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('settle', [0.0, 1.5])
+@pytest.mark.parametrize('node', sorted(READY))
+def test_sigint_exits_zero_without_a_traceback_or_fatal_line(tmp_path, node, settle):
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='OFF',
+               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get('PYTHONPATH', '')]))
+    proc = subprocess.Popen([sys.executable, '-m', f'servo_ident.nodes.{node}'],
+                            stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                            env=env, cwd=str(tmp_path))
+    out, err = interrupt_when_ready(proc, proc.stderr, lambda line: READY[node] in line,
+                                    settle=settle, timeout=120.0)
+    text = out + err
+    assert proc.returncode == 0, text
+    assert 'Traceback' not in text and '[FATAL]' not in text, text
+    assert 'Error' not in err, text
