@@ -212,6 +212,33 @@ def test_non_finite_commands_are_dropped_and_counted(ros):
     assert rig.status()[1]['nonfinite_dropped'] == '3'
 
 
+@pytest.mark.parametrize('error_fraction, level, name', [(0.5, 1, 'WARN'), (0.1, 2, 'ERROR')])
+def test_timed_out_samples_raise_the_diagnostics_level(ros, error_fraction, level, name):
+    # the controller answers every tenth sample too late (after the next one came): 10 % of
+    # the window times out, counted as late; sample counts only (a loaded machine can only
+    # add timeouts, never remove them)
+    def policy(k, msg):
+        if k % 10 == 5:
+            return None
+        if k % 10 == 6:
+            rig.send(0.0)      # the late answer to sample k - 1: stale
+        return 0.0
+
+    rig = Rig(ros, policy=policy, mode='lockstep',
+              lockstep_timeout=0.05, command_timeout=1.0, diagnostics_period=0.01,
+              health_window=100, health_warn_fraction=0.05,
+              health_error_fraction=error_fraction)
+    rig.spin_until_samples(121)
+    assert ros.spin_until(lambda: int(rig.status()[1].get('sample', 0)) >= 120, timeout=5.0)
+    status, fields = rig.status()
+    assert fields['health'] == name and status.level == bytes([level]), status
+    assert float(fields['late_fraction']) >= 0.1 and 'late' in status.message
+    assert int(fields['lockstep_timeouts']) >= 12 and fields['late_commands'] == '0'
+    assert int(fields['stale_commands']) >= 12
+    if level == 1:
+        assert float(fields['late_fraction']) < 0.5, 'the machine missed 40 % by itself'
+
+
 # ------------------------------------------------------------------------- realtime
 def test_realtime_stamps_zoh_and_speed(ros):
     rig = Rig(ros, policy=lambda k, msg: 0.5, mode='realtime', initial_position=0.01,
@@ -282,6 +309,7 @@ def test_parameter_changes_take_effect_without_a_state_jump(ros):
     ('supply_tau', 0.0005, 'supply_tau: must be 0 (constant supply) or >= 0.001 s'),
     ('command_timeout', float('nan'), 'command_timeout out of range'),
     ('sample_time', 0.002, 'read-only'),
+    ('health_warn_fraction', 0.5, 'warn_fraction (0.5) <= error_fraction (0.1)'),
 ])
 def test_invalid_parameter_is_refused_with_a_reason(ros, name, value, reason):
     rig = Rig(ros, mode='lockstep')

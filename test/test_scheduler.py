@@ -98,6 +98,7 @@ def test_falling_behind_skips_the_oldest_samples_and_stamps_stay_honest():
     assert [t.k for t in ticks] == list(range(991, 1001))
     assert [t.stamp_ns for t in ticks] == [START + k * T for k in range(991, 1001)]
     assert s.n_skipped == 990
+    assert s.last_command_k == 31      # the watchdog counts from the sample it arrived for
     # the skipped samples took the commands of their time: the newest is held
     assert {t.command for t in ticks} == {0.7}
     # the count advanced over the skipped samples: the next sample is the wall clock's next
@@ -136,10 +137,16 @@ def test_realtime_watchdog_centres_after_command_timeout_samples_and_releases():
     assert s.n_late == 50
     s.command(-0.2, at(200, 1))
     t = s.due(at(201))[0]
-    assert (t.command, t.late, t.tripped) == (-0.2, False, False)
+    assert (t.command, t.late, t.tripped, t.released) == (-0.2, False, False, True)
     assert not s.watchdog_active
-    s.due(at(251))
-    assert s.n_watchdog == 2
+    ticks = s.due(at(251))
+    assert s.n_watchdog == 2 and [t.k for t in ticks if t.tripped] == [251]
+    assert not any(t.released for t in ticks)
+    # a trip and a release within one late wake-up are both reported, in order
+    s.command(0.3, at(260, 1))
+    ticks = s.due(at(400))
+    assert [(t.k, t.tripped, t.released) for t in ticks if t.tripped or t.released] == [
+        (261, False, True), (311, True, False)]
 
 
 def test_late_commands_cross_the_warn_and_error_thresholds():

@@ -168,7 +168,8 @@ class Tick:
 
     ``late`` says the sample's command did not come in time (realtime: none arrived in the
     sample period; lockstep: the wait timed out); ``tripped`` that the watchdog tripped at
-    this sample (report it once), after ``silence_ns`` without a valid command.
+    this sample (report it once), after ``silence_ns`` without a valid command;
+    ``released`` that a command ended the watchdog's hold since the previous tick.
     """
 
     k: int
@@ -177,6 +178,7 @@ class Tick:
     late: bool = False
     tripped: bool = False
     silence_ns: int = 0
+    released: bool = False
 
 
 class _Scheduler:
@@ -202,6 +204,7 @@ class _Scheduler:
         self.n_stale = 0             # late answers to timed-out samples, not applied
         self.n_watchdog = 0          # watchdog trips
         self._waited_ns = 0          # lockstep: time waited out in timeouts since a command
+        self._released = False       # a command ended the watchdog's hold (not yet ticked)
 
     def deadline_ns(self, k: int) -> int:
         """Return the instant of sample ``k`` on the caller's clock: ``start + k T_s``."""
@@ -216,18 +219,20 @@ class _Scheduler:
         self.held = float(command)
         self.last_command_k = k
         self._waited_ns = 0
+        self._released = self._released or self.watchdog_active
         self.watchdog_active = False
 
     def _tick(self, k: int, late: bool) -> Tick:
         """Return sample ``k``'s tick: the held command or, after the silence limit, 0."""
         silence = (k - self.last_command_k) * self.sample_time_ns + self._waited_ns
+        released, self._released = self._released, False
         if silence < self.command_timeout_ns:
-            return Tick(k, self.stamp_ns(k), self.held, late, False, silence)
+            return Tick(k, self.stamp_ns(k), self.held, late, False, silence, released)
         tripped = not self.watchdog_active
         if tripped:
             self.watchdog_active = True
             self.n_watchdog += 1
-        return Tick(k, self.stamp_ns(k), SAFE_COMMAND, late, tripped, silence)
+        return Tick(k, self.stamp_ns(k), SAFE_COMMAND, late, tripped, silence, released)
 
     def counters(self) -> Dict[str, Any]:
         """Return the counters and the health, by their /diagnostics names."""
@@ -318,8 +323,10 @@ class RealtimeScheduler(_Scheduler):
         """Take the commands that arrived by ``t_k`` (the latest is held); True if any."""
         deadline, fresh = self.deadline_ns(k), False
         while self._pending and self._pending[0][0] <= deadline:
-            _, u = self._pending.popleft()
-            self._accept(u, k)
+            arrival, u = self._pending.popleft()
+            # the sample it is for: the first whose instant is at or after its arrival (k
+            # itself unless it was taken over skipped samples)
+            self._accept(u, max(-(-(arrival - self.start_ns) // self.sample_time_ns), 0))
             fresh = True
         return fresh
 

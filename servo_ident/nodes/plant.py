@@ -83,7 +83,6 @@ class Plant(Node):
         self._lockstep = cfg['mode'] == 'lockstep'
         self.n_nonfinite = 0         # non-finite commands dropped
         self.n_saturated = 0         # commands outside -1..1 (the D/A saturates them)
-        self._watchdog_reported = False
         self._started = False
         self._next_diag_k = 0
         self._diag_wall = time.monotonic()
@@ -192,7 +191,6 @@ class Plant(Node):
         if abs(u) > 1.0:
             self.n_saturated += 1
         tick = self._sched.command(u, self._now())
-        self._report_watchdog()
         if tick is not None:  # lockstep: the command for the awaited sample
             self._apply(tick)
             self._publish_sample()
@@ -209,6 +207,9 @@ class Plant(Node):
 
     def _apply(self, tick: sch.Tick) -> None:
         """Hold the tick's command over its sample; publish what the D/A applied."""
+        if tick.released:
+            self.get_logger().info(f'commands again at t = {self.stand.t:.4f} s: watchdog '
+                                   f'released')
         if tick.tripped:
             self.get_logger().warning(
                 f'no command for {tick.silence_ns * 1e-9:.3f} s (command_timeout '
@@ -217,19 +218,10 @@ class Plant(Node):
         self._applied_msg.header.stamp = common.ns_to_stamp(tick.stamp_ns)
         self._applied_msg.position[0] = self._rig.write(tick.command)
         self._pub_applied.publish(self._applied_msg)
-        self._report_watchdog()
         if tick.k >= self._next_diag_k or tick.tripped:
             period = self._cfg['diagnostics_period'] / self.stand.params.sample_time
             self._next_diag_k = tick.k + max(int(round(period)), 1)
             self._publish_diagnostics()
-
-    def _report_watchdog(self) -> None:
-        if self._sched.watchdog_active == self._watchdog_reported:
-            return
-        self._watchdog_reported = self._sched.watchdog_active
-        if not self._watchdog_reported:
-            self.get_logger().info(f'commands again at t = {self.stand.t:.4f} s: watchdog '
-                                   f'released')
 
     def _publish_sample(self) -> None:
         """Lockstep: publish /clock and the current sample's readings, then wait."""
