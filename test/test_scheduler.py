@@ -182,6 +182,7 @@ def test_health_window_counts_only_the_last_window_samples():
     assert h.late_fraction == 0.0 and h.level()[0] == OK
     h.record(True)
     assert h.late_fraction == pytest.approx(0.1) and h.level()[0] == WARN
+    assert h.level(count_late=False) == (OK, '')
     h.record_skipped(25)
     assert h.skipped_fraction == 1.0 and h.late_fraction == 0.0 and h.level()[0] == ERROR
     h.set_thresholds(HealthThresholds(window=20, warn_fraction=0.5, error_fraction=0.9))

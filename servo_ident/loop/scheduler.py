@@ -65,7 +65,9 @@ Health (:class:`HealthMonitor`)
     run count as on time (a single early late sample is not 100 %). As with the realtime
     late count, no sample counts before the first command or while the watchdog holds the
     valve (the controller is absent, which the watchdog reports); ``n_timeouts`` counts
-    every timeout.
+    every timeout. While the watchdog holds, the level judges the skipped samples only:
+    the late samples that led to the trip are that same absence (100 ms of silence is 10 %
+    of a 1000-sample window), reported as the watchdog's WARN.
 """
 
 from collections import deque
@@ -148,10 +150,16 @@ class HealthMonitor:
         """Return the skipped samples over the window length."""
         return self._counts[_SKIPPED] / self._thresholds.window
 
-    def level(self) -> Tuple[int, str]:
-        """Return ``(OK | WARN | ERROR, reason)``; the reason is '' at OK."""
+    def level(self, count_late: bool = True) -> Tuple[int, str]:
+        """
+        Return ``(OK | WARN | ERROR, reason)``; the reason is '' at OK.
+
+        ``count_late`` False judges the skipped samples only (while the watchdog holds the
+        valve, the late samples that led to it are the controller's absence, which the
+        watchdog reports).
+        """
         th = self._thresholds
-        worst = max(self.late_fraction, self.skipped_fraction)
+        worst = max(self.late_fraction if count_late else 0.0, self.skipped_fraction)
         level = ERROR if worst >= th.error_fraction else WARN if worst >= th.warn_fraction else OK
         if level == OK:
             return OK, ''

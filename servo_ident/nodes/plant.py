@@ -207,14 +207,13 @@ class Plant(Node):
 
     def _apply(self, tick: sch.Tick) -> None:
         """Hold the tick's command over its sample; publish what the D/A applied."""
+        t = tick.k * self.stand.params.sample_time  # on the sample grid (skips included)
         if tick.released:
-            self.get_logger().info(f'commands again at t = {self.stand.t:.4f} s: watchdog '
-                                   f'released')
+            self.get_logger().info(f'commands again at t = {t:.4f} s: watchdog released')
         if tick.tripped:
             self.get_logger().warning(
                 f'no command for {tick.silence_ns * 1e-9:.3f} s (command_timeout '
-                f'{self._cfg["command_timeout"]:g} s) at t = {self.stand.t:.4f} s: valve '
-                f'centred')
+                f'{self._cfg["command_timeout"]:g} s) at t = {t:.4f} s: valve centred')
         self._applied_msg.header.stamp = common.ns_to_stamp(tick.stamp_ns)
         self._applied_msg.position[0] = self._rig.write(tick.command)
         self._pub_applied.publish(self._applied_msg)
@@ -271,7 +270,7 @@ class Plant(Node):
     def _publish_diagnostics(self) -> None:
         self._diag_wall = time.monotonic()
         s, p, x, last = self._sched, self.stand.params, self.stand.state, self.last
-        level, message = s.health.level()
+        level, message = s.health.level(count_late=not s.watchdog_active)
         if s.watchdog_active:
             level = max(level, sch.WARN)
             message = '; '.join(m for m in (f'watchdog: no command for '
