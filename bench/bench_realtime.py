@@ -94,7 +94,7 @@ class TimedPlant(Plant):
 TIMED = {Identifier: ('_on_u', '_on_y', '_on_pair', '_publish_diagnostics'),
          Miac: ('_on_joint', '_retune', '_on_theta', '_on_error', '_on_diagnostics',
                 '_publish_diagnostics'),
-         TimedPlant: ('_on_tick', '_step', '_publish_diagnostics')}
+         TimedPlant: ('_on_tick', '_apply', '_publish_diagnostics')}
 
 
 def time_callbacks() -> dict:
