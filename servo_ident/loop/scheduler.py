@@ -47,14 +47,17 @@ Lockstep (:class:`LockstepScheduler`)
     :meth:`~LockstepScheduler.check_timeout` advances holding the previous command and
     counts a timeout. The controller answers every sample in order, so the scheduler counts
     the answers it is owed: the late answer to a timed-out sample is *stale*, counted and
-    not applied (it only becomes the value held on the next timeout).
+    not applied (it only becomes the value held on the next timeout). The command carries
+    no sample index (std_msgs/Float64), so a controller that drops an answer altogether
+    (rather than sending it late) leaves every later answer counted stale: each sample then
+    times out, and the health level shows it as 100 % late.
 
 Watchdog (both modes)
     Silence is ``(k - k_c) T_s`` for sample ``k`` and the sample ``k_c`` the latest valid
     command was for, plus, in lockstep, the time waited out in timeouts since that command
     (so a dead controller is noticed within ``command_timeout + lockstep_timeout``, not
     after ``command_timeout / T_s`` timeouts). Once silence reaches ``command_timeout`` the
-    safe command 0 (valve centred, the piston holds position against the load) is applied
+    safe command 0 (valve centred: no flow to the chambers but the leakage) is applied
     until a command arrives; the trip is counted and reported once (``Tick.tripped``).
 
 Health (:class:`HealthMonitor`)
