@@ -308,3 +308,18 @@ def test_lockstep_timeouts_while_the_watchdog_holds_do_not_count_as_late():
     # late samples are 2, 3, 4; the 47 timeouts after it are not late
     assert s.n_timeouts == 51 and s.n_watchdog == 1
     assert s.health.late_fraction == pytest.approx(0.03)
+
+
+def test_lockstep_a_dropped_answer_leaves_every_later_answer_stale_as_documented():
+    s = lockstep(command_timeout=10 ** 12, timeout=1000)
+    now, late = 0, []
+    for k in range(20):
+        s.published(now)
+        tick = None if k == 5 else s.command(0.1 * k, now + 1)
+        if tick is None:
+            now += 1000
+            tick = s.check_timeout(now)
+        late.append(tick.late)
+        now += 10
+    assert late == [False] * 5 + [True] * 15
+    assert s.n_stale == 14 and s.n_timeouts == 15
