@@ -94,7 +94,7 @@ class TimedPlant(Plant):
 #: is larger than most of them), by node class.
 TIMED = {Identifier: ('_on_sample', '_publish_step', '_publish_report'),
          Miac: ('_on_joint', '_cycle', '_on_model', '_publish_diagnostics'),
-         TimedPlant: ('_on_tick', '_step', '_publish_diagnostics')}
+         TimedPlant: ('_on_tick', '_apply', '_publish_diagnostics')}
 
 
 def time_callbacks() -> dict:

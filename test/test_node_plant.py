@@ -33,7 +33,8 @@ from rosutil import assert_one_line_error, start_with_params_file
 from sensor_msgs.msg import FluidPressure, JointState
 
 from servo_ident.nodes import common
-from servo_ident.nodes.plant import Plant, SPECS
+from servo_ident.nodes.plant import Plant
+from servo_ident.nodes.plant_config import SPECS
 from servo_ident.plant import dac_output, initial_state, PlantParams, TestStand
 # (flake8-import-order sorts servo_ident alphabetically among the third-party packages)
 from std_msgs.msg import Float64
@@ -195,8 +196,10 @@ def test_non_finite_commands_are_dropped_and_counted(ros):
     def policy(k, msg):
         return bad.get(k, 0.2 if k < 10 else -0.2)
 
-    # command_timeout well above the 3 x 0.05 s waited out, so the watchdog stays out of it
-    rig = Rig(ros, policy=policy, mode='lockstep', lockstep_timeout=0.05, command_timeout=1.0)
+    # command_timeout well above the 3 x 0.05 s waited out, so the watchdog stays out of it;
+    # lockstep diagnostics go out on sample time: every 10 samples here
+    rig = Rig(ros, policy=policy, mode='lockstep', lockstep_timeout=0.05, command_timeout=1.0,
+              diagnostics_period=0.01)
     rig.spin_until_samples(30)
     applied = [m.position[0] for m in rig.applied[:30]]
     # the non-finite answers are no command: those samples time out and hold 0.2
@@ -209,6 +212,33 @@ def test_non_finite_commands_are_dropped_and_counted(ros):
     assert rig.status()[1]['nonfinite_dropped'] == '3'
 
 
+@pytest.mark.parametrize('error_fraction, level, name', [(0.5, 1, 'WARN'), (0.1, 2, 'ERROR')])
+def test_timed_out_samples_raise_the_diagnostics_level(ros, error_fraction, level, name):
+    # the controller answers every tenth sample too late (after the next one came): 10 % of
+    # the window times out, counted as late; sample counts only (a loaded machine can only
+    # add timeouts, never remove them)
+    def policy(k, msg):
+        if k % 10 == 5:
+            return None
+        if k % 10 == 6:
+            rig.send(0.0)      # the late answer to sample k - 1: stale
+        return 0.0
+
+    rig = Rig(ros, policy=policy, mode='lockstep',
+              lockstep_timeout=0.05, command_timeout=1.0, diagnostics_period=0.01,
+              health_window=100, health_warn_fraction=0.05,
+              health_error_fraction=error_fraction)
+    rig.spin_until_samples(121)
+    assert ros.spin_until(lambda: int(rig.status()[1].get('sample', 0)) >= 120, timeout=5.0)
+    status, fields = rig.status()
+    assert fields['health'] == name and status.level == bytes([level]), status
+    assert float(fields['late_fraction']) >= 0.1 and 'late' in status.message
+    assert int(fields['lockstep_timeouts']) >= 12 and fields['late_commands'] == '0'
+    assert int(fields['stale_commands']) >= 12
+    if level == 1:
+        assert float(fields['late_fraction']) < 0.5, 'the machine missed 40 % by itself'
+
+
 # ------------------------------------------------------------------------- realtime
 def test_realtime_stamps_zoh_and_speed(ros):
     rig = Rig(ros, policy=lambda k, msg: 0.5, mode='realtime', initial_position=0.01,
@@ -216,7 +246,7 @@ def test_realtime_stamps_zoh_and_speed(ros):
     rig.spin_until_samples(400, timeout=20.0)
     stamps = check_stamps(rig, 400)
     # stamps are the node's start time plus k T_s
-    assert stamps[0] % TS_NS == rig.node._t0_ns % TS_NS
+    assert stamps[0] % TS_NS == rig.node.stamp_origin_ns % TS_NS
     applied = np.array([m.position[0] for m in rig.applied[:400]])
     assert set(applied) <= {0.0, dac_output(0.5, 16)}
     first = int(np.argmax(applied > 0))
@@ -237,13 +267,15 @@ def test_realtime_watchdog_centres_the_valve(ros):
     assert ros.spin_until(lambda: rig.node.watchdog_active, timeout=5.0)
     ros.spin_for(0.05)
     rig.spin_until_samples(rig.node.stand.k)       # every published sample has arrived
-    applied = [m.position[0] for m in rig.applied]
+    # by sample index k = (stamp - origin) / T_s: a loaded machine may skip samples
+    applied = {(stamp_ns(m) - rig.node.stamp_origin_ns) // TS_NS: m.position[0]
+               for m in rig.applied}
     last = rig.node.last_command_sample
-    first_zero = applied.index(0.0, last)
+    first_zero = min(k for k, u in applied.items() if k > last and u == 0.0)
     # held for command_timeout / T_s = 50 samples after the last command's sample
     assert first_zero - last == 50
-    assert set(applied[last:first_zero]) == {dac_output(0.4, 16)}
-    assert set(applied[first_zero:]) == {0.0}
+    assert {u for k, u in applied.items() if last <= k < first_zero} == {dac_output(0.4, 16)}
+    assert {u for k, u in applied.items() if k >= first_zero} == {0.0}
     assert rig.node.n_watchdog == 1
     assert ros.spin_until(lambda: 'watchdog' in (rig.status()[0].message
                                                  if rig.status()[0] else ''), timeout=3.0)
@@ -277,6 +309,7 @@ def test_parameter_changes_take_effect_without_a_state_jump(ros):
     ('supply_tau', 0.0005, 'supply_tau: must be 0 (constant supply) or >= 0.001 s'),
     ('command_timeout', float('nan'), 'command_timeout out of range'),
     ('sample_time', 0.002, 'read-only'),
+    ('health_warn_fraction', 0.5, 'warn_fraction (0.5) <= error_fraction (0.1)'),
 ])
 def test_invalid_parameter_is_refused_with_a_reason(ros, name, value, reason):
     rig = Rig(ros, mode='lockstep')
