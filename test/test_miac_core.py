@@ -318,9 +318,12 @@ def test_lockstep_waits_for_a_late_first_estimate_and_ignores_early_ones():
     assert not MiacCore(config()).waiting_for_model(0)    # realtime never waits
     frozen = MiacCore(config(sync='lockstep', tuning='model',
                              model_theta=cylinder_theta().tolist()))
-    for k in range(20):                  # frozen gains: the estimate feeds the radius only
-        assert not frozen.waiting_for_model(k * MS)
+    waits = []                 # frozen gains wait too: the radius they report is reproducible
+    for k in range(20):
+        waits.append(frozen.waiting_for_model(k * MS))
         frozen.step(k * MS, 0.1)
+    first = frozen.first_model_sample + MODEL_LAG
+    assert waits == [False] * first + [True] * (20 - first)
 
 
 def test_gains_predicted_unstable_with_their_model_are_never_applied():

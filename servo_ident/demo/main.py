@@ -24,10 +24,11 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 import numpy as np
 
 from servo_ident.demo.figures import write_figures
-from servo_ident.demo.metrics import summarise
-from servo_ident.demo.runners import run_in_process, run_processes
+from servo_ident.demo.metrics import summarise, timing
+from servo_ident.demo.runners import run_cores, run_in_process, run_processes
 from servo_ident.demo.scenarios import (BASELINE_MODELS, COLUMNS, DEFAULT_PARAMS, demo_settings,
-                                        DemoError, SCENARIO_TEXT, SCENARIOS, unique_domain_id)
+                                        DemoError, RUNNERS, SCENARIO_TEXT, SCENARIOS,
+                                        unique_domain_id)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,8 +47,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='nominal model the fixed PID is designed from: mean (default) = '
                              "the mean estimate over the second half of the MIAC run's "
                              'nominal phase, last = its last estimate before the change')
-    parser.add_argument('--processes', action='store_true',
-                        help='run plant, identifier and MIAC as three processes over DDS')
+    parser.add_argument('--runner', choices=RUNNERS,
+                        help='nodes (default): the three nodes in this process, one executor; '
+                             'cores: the same loop through the ROS-free cores alone (the same '
+                             'figures, bit for bit, faster); processes: three processes over '
+                             'DDS')
+    parser.add_argument('--processes', action='store_const', const='processes', dest='runner',
+                        help='the same as --runner processes')
     parser.add_argument('--out-dir', default='demo_out', metavar='DIR',
                         help='directory for the figures and summary.json (default demo_out)')
     parser.add_argument('--bag', metavar='BAG',
@@ -62,7 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float = 20.0,
              change_time: Optional[float] = None, scenario: str = 'pressure_drop',
-             processes: bool = False, progress: bool = True, figures: bool = True,
+             runner: str = 'nodes', progress: bool = True, figures: bool = True,
              baseline_model: str = 'mean', verbose: bool = False,
              runner_options: Optional[Mapping[str, Any]] = None,
              bag: Optional[os.PathLike] = None) -> Dict[str, Any]:
@@ -76,6 +82,9 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
     runner (``context``, ``executor``, ``hook``). ``bag``: record the runs there (module
     docstring: layout).
     """
+    if runner not in RUNNERS:
+        raise DemoError(f'runner must be one of {", ".join(RUNNERS)}')
+    processes = runner == 'processes'
     if baseline_model not in BASELINE_MODELS:
         raise DemoError(f'baseline model must be one of {", ".join(BASELINE_MODELS)}')
     if not duration > 0.0:
@@ -95,6 +104,8 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
     if not params_file.exists():
         raise DemoError(f'parameter file {params_file} not found')
     bag = None if bag is None else Path(bag).expanduser()
+    if bag is not None and runner == 'cores':
+        raise DemoError('--bag records what the nodes publish: use --runner nodes or processes')
     if bag is not None and bag.exists():
         raise DemoError(f'bag {bag} exists already: give a new path')
     bags = {0: bag, 1: None if bag is None else bag / 'fixed_pid'}
@@ -105,6 +116,9 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
                                  progress=progress, log_dir=out / 'logs',
                                  domain_id=unique_domain_id() + domain_offset,
                                  bag=bags[domain_offset])
+        if runner == 'cores':
+            return run_cores(label, params_file, duration, change_time, change, overrides,
+                             progress=progress)
         return run_in_process(label, params_file, duration, change_time, change, overrides,
                               progress=progress, verbose=verbose, bag=bags[domain_offset],
                               **dict(runner_options or {}))
@@ -126,29 +140,41 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
     summary = summarise(miac, fixed, change_time=change_time, duration=duration,
                         scenario=scenario, change=change, theta_nominal=theta_nominal,
                         reference_amplitude=float(miac_params.get('reference_amplitude',
-                                                                  0.03)),
-                        mode='processes' if processes else 'in-process')
+                                                                  0.03)))
     summary['identified_theta']['nominal_from'] = (
         'last estimate before the change' if baseline_model == 'last' else
         f'mean estimate over [{change_time / 2.0:g}, {change_time:g}) s')
     if figures:
-        title = (f'MIAC vs fixed PID ({"three processes" if processes else "in-process"}, '
-                 f'lockstep); at t = {change_time:g} s: {SCENARIO_TEXT[scenario]}')
+        where = {'nodes': 'nodes in one process', 'cores': 'cores',
+                 'processes': 'three processes'}[runner]
+        title = (f'MIAC vs fixed PID ({where}, lockstep); at t = {change_time:g} s: '
+                 f'{SCENARIO_TEXT[scenario]}')
         if len(title) > 110:
             head, _, tail = title.partition('; ')
             title = f'{head}\n{tail}'
 
         summary['figures'] = [p.name for p in write_figures(miac, fixed, out, change_time,
                                                             title)]
-    np.savez_compressed(out / 'traces.npz', columns=np.array(COLUMNS),
+    keep = [i for i, c in enumerate(COLUMNS) if c != 'cost_us']
+    np.savez_compressed(out / 'traces.npz', columns=np.array([COLUMNS[i] for i in keep]),
                         theta_labels=np.array(miac.theta_labels),
-                        **{f'{tr.label}_{part}': getattr(tr, part) for tr in (miac, fixed)
+                        **{f'{tr.label}_{part}': _part(tr, part, keep) for tr in (miac, fixed)
                            for part in ('state', 'theta_k', 'theta', 'lam', 'error')})
     with open(out / 'summary.json', 'w') as f:
         json.dump(summary, f, indent=2, default=_json_default)
         f.write('\n')
+    times = {'runner': runner, 'miac': timing(miac), 'fixed': timing(fixed)}
+    with open(out / 'timing.json', 'w') as f:
+        json.dump(times, f, indent=2, default=_json_default)
+        f.write('\n')
+    summary['_timing'] = times
     summary['_traces'] = (miac, fixed)
     return summary
+
+
+def _part(trace, part: str, state_columns: List[int]) -> np.ndarray:
+    """Return one array of a trace for traces.npz (the state without its wall-time column)."""
+    return trace.state[:, state_columns] if part == 'state' else getattr(trace, part)
 
 
 def _json_default(obj):
@@ -169,8 +195,7 @@ def report_lines(summary: Mapping[str, Any]) -> List[str]:
                              ('tracking_rms_after', 1e3, 'mm'),
                              ('tracking_rms_after_settled', 1e3, 'mm'),
                              ('max_abs_error_after', 1e3, 'mm'),
-                             ('saturation_fraction', 1.0, ''),
-                             ('loop_rate_hz', 1.0, 'Hz')):
+                             ('saturation_fraction', 1.0, '')):
         lines.append(f'{key + (f" [{unit}]" if unit else ""):24s}{m[key] * scale:12.4g}'
                      f'{f[key] * scale:12.4g}')
     lines.append(f'before: MIAC / fixed = {summary["ratio_before_miac_over_fixed"]:.3f} '
@@ -179,10 +204,14 @@ def report_lines(summary: Mapping[str, Any]) -> List[str]:
                  f'(target >= 2: {"met" if acc["after_at_most_half_of_fixed"] else "NOT met"})')
     lines.append(f'MIAC stable throughout: {acc["stable_throughout"]}; gain sets applied that '
                  f'the model predicted unstable: {m.get("unstable_applied_cycles", "n/a")}')
-    lines.append(f'per-cycle cost (retune + guard + PID): median {m["cost_median_us"]:.0f} us, '
-                 f'p99 {m["cost_p99_us"]:.0f} us, max {m["cost_max_us"]:.0f} us')
-    for run, r in (('MIAC', m), ('fixed PID', f)):
-        timeouts = r.get('plant', {}).get('lockstep_timeouts', 0)
+    t = summary.get('_timing', {}).get('miac')
+    if t:
+        lines.append(f'per-cycle cost (PID + redesign): median {t["cost_median_us"]:.0f} us, '
+                     f'p99 {t["cost_p99_us"]:.0f} us, max {t["cost_max_us"]:.0f} us; '
+                     f'{t["loop_rate_hz"]:.0f} cycles per wall second')
+    times = summary.get('_timing', {})
+    for run, key in (('MIAC', 'miac'), ('fixed PID', 'fixed')):
+        timeouts = times.get(key, {}).get('plant', {}).get('lockstep_timeouts', 0)
         if timeouts:
             lines.append(f'WARNING: {run} run: {timeouts} lockstep timeouts: the plant held a '
                          'command, and each one delays every later command by a sample')
@@ -201,7 +230,7 @@ def run_cli(args: argparse.Namespace) -> int:
         baseline = args.baseline_model or str(settings.get('baseline_model', 'mean'))
         summary = run_demo(args.params, args.out_dir, duration=duration,
                            change_time=change_time, scenario=scenario,
-                           processes=args.processes, baseline_model=baseline,
+                           runner=args.runner or 'nodes', baseline_model=baseline,
                            verbose=args.verbose, bag=args.bag,
                            progress=not args.quiet and sys.stderr.isatty())
     except DemoError as exc:

@@ -58,12 +58,7 @@ def metrics(trace: Trace, change_time: float, duration: float,
         'tracking_rms_last_10_percent': _rms(e[tail]),
         'saturation_fraction': float(np.mean(trace.column('saturated'))) if len(t) else 0.0,
         'samples': int(len(t)),
-        'loop_rate_hz': trace.loop_rate,
         'gains_final': [float(kp[-1]), float(ki[-1]), float(kd[-1])] if len(t) else [],
-        'cost_median_us': float(np.median(trace.column('cost_us'))) if len(t) else math.nan,
-        'cost_p99_us': (float(np.percentile(trace.column('cost_us'), 99)) if len(t)
-                        else math.nan),
-        'cost_max_us': float(np.max(trace.column('cost_us'))) if len(t) else math.nan,
         'source_fraction': {name: float(np.mean(trace.column('source') == code))
                             for code, name in enumerate(SOURCE_NAMES)
                             if np.any(trace.column('source') == code)},
@@ -76,13 +71,12 @@ def metrics(trace: Trace, change_time: float, duration: float,
             out[key] = parsed(status[key])
     out['rejections'] = {k[len('rejections: '):]: parsed(v) for k, v in status.items()
                          if k.startswith('rejections: ')}
-    out['plant'] = dict(trace.extra.get('plant', {}))
     return out
 
 
 def summarise(miac: Trace, fixed: Trace, *, change_time: float, duration: float,
               scenario: str, change: Mapping[str, float], theta_nominal: Sequence[float],
-              reference_amplitude: float, mode: str) -> Dict[str, Any]:
+              reference_amplitude: float) -> Dict[str, Any]:
     """Return the summary.json content: both runs' figures, ratios and the acceptance."""
     m = metrics(miac, change_time, duration)
     f = metrics(fixed, change_time, duration)
@@ -96,7 +90,7 @@ def summarise(miac: Trace, fixed: Trace, *, change_time: float, duration: float,
     return {
         'scenario': {'name': scenario, 'description': SCENARIO_TEXT.get(scenario, ''),
                      'change': dict(change), 'change_time': change_time,
-                     'duration': duration, 'mode': mode},
+                     'duration': duration},
         'miac': m,
         'fixed': f,
         'ratio_before_miac_over_fixed': ratio_before,
@@ -113,5 +107,20 @@ def summarise(miac: Trace, fixed: Trace, *, change_time: float, duration: float,
                              'nominal': [float(v) for v in theta_nominal],
                              'final': final_theta},
         'gains_final': {'miac': m['gains_final'], 'fixed': f['gains_final']},
-        'loop_rate_hz': {'miac': m['loop_rate_hz'], 'fixed': f['loop_rate_hz']},
     }
+
+
+def timing(trace: Trace) -> Dict[str, Any]:
+    """
+    Return the wall-time figures of one run: loop rate and per-cycle cost.
+
+    They depend on the machine and its load, so they go to ``timing.json``, apart from the
+    deterministic ``summary.json``.
+    """
+    cost = trace.column('cost_us')
+    have = len(cost) > 0
+    return {'loop_rate_hz': trace.loop_rate, 'wall_s': trace.wall,
+            'cost_median_us': float(np.median(cost)) if have else math.nan,
+            'cost_p99_us': float(np.percentile(cost, 99)) if have else math.nan,
+            'cost_max_us': float(np.max(cost)) if have else math.nan,
+            'plant': dict(trace.extra.get('plant', {}))}

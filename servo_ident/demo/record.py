@@ -22,6 +22,7 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 
 from servo_ident.demo.scenarios import COLUMNS, DemoError, READER_DEPTH
+from servo_ident.loop.estimate import from_fields
 
 
 @dataclass
@@ -36,8 +37,8 @@ class Trace:
     state : numpy.ndarray
         ``/servo/miac/state`` rows, one per control cycle (:data:`COLUMNS`).
     theta, lam, error : numpy.ndarray
-        The identifier's outputs, one row per update; ``theta_k`` is the number of control
-        cycles recorded when each arrived (the sample index up to a few samples).
+        The identifier's outputs, one row per update; ``theta_k`` is the index of the sample
+        each estimate came from (its stamp over the sample time).
     status : dict
         The MIAC's last ``/diagnostics`` key/values.
     wall : float
@@ -88,10 +89,12 @@ class Trace:
 class Recorder:
     """Record the MIAC state, the identifier outputs and the last MIAC status on ``node``."""
 
-    def __init__(self, node) -> None:
+    def __init__(self, node, sample_time: float = 1e-3) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64, Float64MultiArray
+        self._ts_ns = int(round(sample_time * 1e9))
         qos = QoSProfile(depth=READER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         self.rows: List[Sequence[float]] = []
         self.theta: List[Sequence[float]] = []
@@ -104,9 +107,7 @@ class Recorder:
         self.first_wall = math.nan
         self.last_wall = math.nan
         node.create_subscription(Float64MultiArray, '/servo/miac/state', self._on_state, qos)
-        node.create_subscription(Float64MultiArray, '/servo/ident/theta', self._on_theta, qos)
-        node.create_subscription(Float64, '/servo/ident/lambda',
-                                 lambda m: self.lam.append(m.data), qos)
+        node.create_subscription(JointState, '/servo/ident/model', self._on_model, qos)
         node.create_subscription(Float64, '/servo/ident/error',
                                  lambda m: self.error.append(m.data), qos)
         node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, qos)
@@ -123,11 +124,16 @@ class Recorder:
         self.last_wall = now
         self.rows.append(msg.data.tolist())
 
-    def _on_theta(self, msg) -> None:
-        if not self.theta_labels and msg.layout.dim:
-            self.theta_labels = msg.layout.dim[0].label.split(',')
-        self.theta.append(msg.data.tolist())
-        self.theta_k.append(len(self.rows))
+    def _on_model(self, msg) -> None:
+        from servo_ident.nodes.common import stamp_to_ns
+        est, _ = from_fields(stamp_to_ns(msg.header.stamp), msg.name, msg.position)
+        if est is None:
+            return
+        if not self.theta_labels:
+            self.theta_labels = list(msg.name[:est.na + est.nb])
+        self.theta.append(est.theta.tolist())
+        self.theta_k.append(est.stamp_ns // self._ts_ns)
+        self.lam.append(est.lam)
 
     def _on_diagnostics(self, msg) -> None:
         for s in msg.status:
@@ -144,7 +150,7 @@ class Recorder:
         n = int(np.count_nonzero(keep))
         state = state[keep]
         k = np.array(self.theta_k, dtype=int)
-        m = int(np.count_nonzero(k <= n))
+        m = int(np.count_nonzero(k < n))   # the estimates of the recorded samples
         m_all = min(m, len(self.lam), len(self.error))
         if m_all == 0:
             raise DemoError(f'{label}: no identified model was recorded')

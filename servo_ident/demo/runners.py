@@ -110,7 +110,8 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
         nodes['miac'] = Miac(context=context, cli_args=cli,
                              parameter_overrides=_parameters({**miac_overrides, **record}))
         nodes['recorder_node'] = Node('demo_recorder', context=context)
-        recorder = Recorder(nodes['recorder_node'])
+        recorder = Recorder(nodes['recorder_node'],
+                            node_config(params_file, 'plant')['sample_time'])
         nodes['recorder'] = recorder
         for name in ('recorder_node', 'plant', 'identifier', 'miac'):
             executor.add_node(nodes[name])
@@ -216,7 +217,7 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
     rclpy.init(context=context, domain_id=domain)
     executor = _executor(context)
     node = Node('demo_recorder', context=context)
-    recorder = Recorder(node)
+    recorder = Recorder(node, node_config(params_file, 'plant')['sample_time'])
     executor.add_node(node)
     procs: Dict[str, subprocess.Popen] = {}
     logs = {}
@@ -252,7 +253,7 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
         start('miac')
         end = time.monotonic() + STALL_SECONDS
         while not (node.count_publishers('/servo/miac/state') > 0
-                   and node.count_publishers('/servo/ident/theta') > 0
+                   and node.count_publishers('/servo/ident/model') > 0
                    and 'identifier: estimator' in recorder.statuses
                    and 'miac: controller' in recorder.statuses):
             executor.spin_once(timeout_sec=0.05)
@@ -320,3 +321,75 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
         executor.shutdown()
         node.destroy_node()
         context.try_shutdown()
+
+
+def node_config(params_file: os.PathLike, node: str,
+                overrides: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
+    """
+    Return a node's configuration as the node itself would read it.
+
+    The declared defaults (the node's ``SPECS``), then the node's section of
+    ``params_file``, then ``overrides``; keys the node does not declare (``use_sim_time``)
+    are left out.
+    """
+    import importlib
+
+    import yaml
+    module = {'plant': 'servo_ident.nodes.plant_config', 'identifier':
+              'servo_ident.nodes.identifier', 'miac': 'servo_ident.nodes.miac_params'}[node]
+    specs = importlib.import_module(module).SPECS
+    cfg = {s.name: s.default for s in specs}
+    with open(params_file) as f:
+        doc = yaml.safe_load(f) or {}
+    section = (doc.get(node) or {}).get('ros__parameters', {}) or {}
+    cfg.update((k, v) for k, v in section.items() if k in cfg)
+    cfg.update(overrides or {})
+    return cfg
+
+
+def run_cores(label: str, params_file: os.PathLike, duration: float, change_time: float,
+              change: Mapping[str, float], miac_overrides: Mapping[str, Any], *,
+              progress: bool = False) -> Trace:
+    """
+    Run one scenario through the cores alone (:func:`servo_ident.loop.lockstep.run_lockstep`).
+
+    The same configuration as :func:`run_in_process` (each node's section of
+    ``params_file``, the plant in lockstep), and the same result: the nodes select their
+    inputs by stamp, so they compute what the cores compute here, bit for bit (a test).
+    """
+    from servo_ident.loop.identifier import IdentifierCore
+    from servo_ident.loop.lockstep import run_lockstep
+    from servo_ident.loop.miac import MiacCore
+    from servo_ident.loop.rig import SimulatedRig
+    from servo_ident.nodes.common import diagnostic_status
+    from servo_ident.nodes.plant_config import change_plant, plant_params
+    from servo_ident.plant import initial_state
+
+    plant_cfg = node_config(params_file, 'plant', {'mode': 'lockstep'})
+    params = plant_params(plant_cfg)
+    rig = SimulatedRig.build(params, seed=plant_cfg['seed'],
+                             x0=initial_state(params, plant_cfg['initial_position']))
+    from servo_ident.nodes.identifier import core_config
+    identifier = IdentifierCore(core_config(node_config(params_file, 'identifier')))
+    miac_cfg = node_config(params_file, 'miac', {**miac_overrides, 'sync': 'lockstep'})
+    miac = MiacCore(miac_cfg)
+    ts = params.sample_time
+    ts_ns = int(round(ts * 1e9))
+    n_total = int(round(duration / ts))
+    events = {}
+    if change:
+        events[int(round(change_time / ts))] = lambda: change_plant(rig.stand, change)
+    bar = _Progress(n_total, label, progress)
+    start = time.monotonic()
+    record = run_lockstep(rig, identifier, miac, n_total, ts_ns, events,
+                          on_cycle=lambda k: bar.update(k + 1))
+    wall = time.monotonic() - start
+    bar.close(n_total)
+    fields = dict(miac.counters())
+    for key, count in sorted(miac.rejections.items(), key=lambda kv: -kv[1])[:8]:
+        fields[f'rejections: {key}'] = count
+    status = {kv.key: kv.value for kv in
+              diagnostic_status('miac: controller', 'servo', 0, '', fields).values}
+    return Trace(label, record.state, record.estimate_k, record.theta, record.lam,
+                 record.error, record.labels, status, wall,
+                 change_time if change else math.nan, {'plant': {}})

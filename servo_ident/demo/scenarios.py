@@ -54,6 +54,7 @@ COLUMNS = ('time', 'reference', 'position', 'error', 'command', 'dither', 'kp', 
            'radius', 'source', 'saturated', 'cost_us')
 SOURCE_NAMES = ('safe', 'adapted', 'held', 'model', 'manual')
 BASELINE_MODELS = ('mean', 'last')
+RUNNERS = ('nodes', 'cores', 'processes')
 NODE_NAMES = ('plant', 'identifier', 'miac', 'demo_recorder')
 READER_DEPTH = 10000
 STALL_SECONDS = 60.0

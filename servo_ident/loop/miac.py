@@ -37,7 +37,8 @@ command of ``k - 1`` and races with sample ``k``, so ``k - 2`` is the newest tha
 exists before sample ``k``'s command. The redesign for ``k`` runs after the command of
 ``k - 1`` when that estimate is already in, otherwise just before the command of ``k``,
 once the node has held sample ``k`` until it came (with frozen gains, ``tuning`` model or
-manual, nothing waits: the estimate only feeds the reported radius). Before the first estimate
+manual, too: the estimate feeds the reported radius, which is then as reproducible as the
+rest of the record). Before the first estimate
 is due (sample ``first_model_sample``) no estimate is used, however early one arrives, so
 the run does not depend on message timing.
 
@@ -554,8 +555,7 @@ class MiacCore:
             due = len(self._stamps) == MODEL_LAG and \
                 self.n_cycles - MODEL_LAG >= self.first_model_sample
             target = self._stamps[0] if due else None
-            if target is not None and not self._arrived(target) \
-                    and cfg['tuning'] == 'adaptive':   # frozen gains: the radius only
+            if target is not None and not self._arrived(target):
                 self._pending = target
             else:
                 self._redesign(target)

@@ -134,7 +134,7 @@ assert {s.name for s in SPECS} - {'record'} == set(DEFAULTS), 'SPECS and the cor
 assert all(s.default == DEFAULTS[s.name] for s in SPECS if s.name in DEFAULTS)
 
 
-def _core_config(cfg: Mapping[str, Any]) -> dict:
+def core_config(cfg: Mapping[str, Any]) -> dict:
     """Return the core's part of the node's parameters (plain lists for the arrays)."""
     return {k: (list(v) if k in ('theta0', 'orders') else v) for k, v in cfg.items()
             if k in DEFAULTS}
@@ -150,7 +150,7 @@ class Identifier(Node):
         self._ready = False
         self._closed = False
         cfg = common.configure_typed(self, SPECS, self._cross_check,
-                                     lambda c: config_problem(_core_config(c)))
+                                     lambda c: config_problem(core_config(c)))
         self._cfg = cfg
         self.n_malformed = 0
         self._n_received = 0
@@ -159,7 +159,7 @@ class Identifier(Node):
         self._pairs_at_tick = 0
         logger = self.get_logger()
         log = {'info': logger.info, 'warning': logger.warning, 'error': logger.error}
-        self._core = IdentifierCore(_core_config(cfg), log=lambda level, text: log[level](text))
+        self._core = IdentifierCore(core_config(cfg), log=lambda level, text: log[level](text))
         self._core.restore()  # `enabled` wins over the saved flag (IdentifierCore.restore)
         self._theta_msg = Float64MultiArray()
         self._model_msg = JointState()
@@ -210,7 +210,7 @@ class Identifier(Node):
     def _cross_check(self, proposed: Mapping[str, Any]) -> Optional[str]:
         if not self._ready:
             return None  # during declaration; the whole set is checked after it
-        return self._core.check(_core_config(proposed))
+        return self._core.check(core_config(proposed))
 
     def _post_set(self, params) -> None:
         changed = {p.name: p.value for p in params if p.name in self._cfg}
@@ -218,7 +218,7 @@ class Identifier(Node):
         cfg = self._cfg
         self._u_sel[:] = [cfg['u_joint'], cfg['u_field'], 0]
         self._y_sel[:] = [cfg['y_joint'], cfg['y_field'], 0]
-        self._core.reconfigure(_core_config(changed))  # vetted by _cross_check
+        self._core.reconfigure(core_config(changed))  # vetted by _cross_check
         if 'state_save_period' in changed:
             self._make_save_timer()
 
