@@ -1,0 +1,173 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The plant's linearisation reduced to the identified ARX structure, and model error.
+
+:func:`reduce_to_arx` answers "which ARX(na, nb, d) at sample time T0 is closest to the
+plant?" - the oracle for what an identifier can at best deliver:
+
+1. ZOH-discretise the continuous linearisation (``servo_ident.plant.linearise``) at T0
+   with ``control.c2d`` - the command is held over each sample as on the stand
+   (docs/plant.md, sampled interface), so the sampled plant is exactly this
+   discrete system;
+2. fit ``theta`` to its frequency response ``G(e^{j w T0})`` on a log-spaced grid over the
+   loop's band (default 0.1-20 Hz). ``A G - z^-d B = 0`` is linear in ``theta`` (Levy's
+   equation error); Sanathanan-Koerner iterations divide each row by ``|A_prev|`` so the
+   fit converges to the output error ``G_id - G`` instead (default 10 iterations).
+
+Why this and not balanced truncation or an impulse-response fit: the linearisation of the
+default stand has seven states, a spool at 60 Hz and a stiff pressure mode, while ARX(3, 3)
+has three poles. Balanced truncation keeps the states with the most energy over all
+frequencies and then needs a separate exact conversion; an impulse-response (time-domain)
+least-squares fit weighs the samples, i.e. mostly the integrator's ramp, not the band the
+loop works in. The frequency fit minimises exactly the error :func:`model_error` measures,
+over the band the controller cares about (``python -m servo_ident.studies.orders`` compares
+the three numbers on the default stand; the README section "Adaptation studies" quotes them).
+
+:func:`model_error` is ``||G_id - G_true||_2 / ||G_true||_2`` over a log-spaced grid of
+``n`` frequencies in the band: the Euclidean norm of the complex responses at the grid
+points (equal weight per log-frequency step).
+"""
+
+import math
+from typing import Sequence, Tuple, Union
+
+import control
+import numpy as np
+
+from servo_ident.control.model import ArxModel
+from servo_ident.estimation.regressor import ArxStructure
+from servo_ident.plant.linearise import LinearModel
+
+DEFAULT_BAND = (0.1, 20.0)
+"""The loop's band [Hz] over which models are compared."""
+DEFAULT_POINTS = 200
+"""Grid points of the band (log-spaced)."""
+
+Plant = Union[LinearModel, ArxModel, control.LTI]
+
+
+def band_grid(band: Sequence[float] = DEFAULT_BAND, n: int = DEFAULT_POINTS) -> np.ndarray:
+    """Return ``n`` log-spaced angular frequencies [rad/s] over ``band`` [Hz]."""
+    f_lo, f_hi = (float(v) for v in band)
+    if not (0.0 < f_lo < f_hi) or int(n) < 2:
+        raise ValueError(f'band must be 0 < f_lo < f_hi Hz and n >= 2, got {band!r}, {n!r}')
+    return 2.0 * np.pi * np.logspace(math.log10(f_lo), math.log10(f_hi), int(n))
+
+
+def sampled_plant(plant: Plant, T0: float) -> control.LTI:
+    """
+    Return ``plant`` as a discrete python-control system at sample time ``T0``.
+
+    A :class:`LinearModel` or a continuous ``control`` system is ZOH-discretised with
+    ``control.c2d``; an :class:`ArxModel` or a discrete system must already have ``T0``.
+    """
+    if not (isinstance(T0, (int, float)) and math.isfinite(T0) and T0 > 0.0):
+        raise ValueError(f'T0 must be > 0 s, got {T0!r}')
+    if isinstance(plant, LinearModel):
+        plant = control.ss(plant.a, plant.b, plant.c, plant.d)
+    if isinstance(plant, ArxModel):
+        from servo_ident.control.analysis import model_tf
+        plant = model_tf(plant)
+    if not isinstance(plant, control.LTI):
+        raise ValueError(f'plant must be a LinearModel, ArxModel or control system, '
+                         f'got {type(plant).__name__}')
+    if plant.isctime(strict=True):
+        return control.c2d(plant, T0, method='zoh')
+    if not math.isclose(float(plant.dt), T0, rel_tol=1e-12):
+        raise ValueError(f'discrete plant has dt = {plant.dt!r}, not T0 = {T0!r}')
+    return plant
+
+
+def frequency_response(plant: Plant, T0: float, omega: np.ndarray) -> np.ndarray:
+    """Return the sampled plant's ``G(e^{j omega T0})`` at ``omega`` [rad/s]."""
+    sys = sampled_plant(plant, T0)
+    resp = control.frequency_response(sys, np.asarray(omega, dtype=float))
+    return np.asarray(resp.complex, dtype=complex).ravel()
+
+
+def arx_response(theta, structure: ArxStructure, T0: float, omega: np.ndarray) -> np.ndarray:
+    """Return ``z^-d B / A`` of ``theta`` at ``z = e^{j omega T0}``."""
+    s = structure
+    return ArxModel(theta, na=s.na, nb=s.nb, d=s.d, T0=T0).frequency_response(omega)
+
+
+def _basis(structure: ArxStructure, omega: np.ndarray,
+           T0: float) -> Tuple[np.ndarray, np.ndarray]:
+    """Return ``e^{-j w T0 i}``, i = 1..na, and ``e^{-j w T0 (d + j)}``, j = 1..nb."""
+    zinv = np.exp(-1j * omega * T0)[:, None]
+    return (zinv ** np.arange(1, structure.na + 1),
+            zinv ** (structure.d + np.arange(1, structure.nb + 1)))
+
+
+def fit_arx_response(g: np.ndarray, omega: np.ndarray, structure: ArxStructure, T0: float,
+                     iterations: int = 10) -> np.ndarray:
+    """
+    Return ``theta`` whose ARX response fits ``g`` at ``omega`` (Levy + Sanathanan-Koerner).
+
+    Row ``k``: ``-g_k sum a_i zk^-i + sum b_j zk^-(d+j) = g_k`` (from ``A G = z^-d B``),
+    real and imaginary parts stacked, each divided by ``|A_prev(zk)|`` of the previous
+    iteration (1 for the first), solved by least squares. A response that is exactly ARX of
+    this structure satisfies every row, so the first solve already returns it.
+    """
+    g = np.asarray(g, dtype=complex).ravel()
+    omega = np.asarray(omega, dtype=float).ravel()
+    if g.shape != omega.shape or g.size * 2 < structure.n_params:
+        raise ValueError('need one response value per frequency and at least n_params / 2 '
+                         'frequencies')
+    za, zb = _basis(structure, omega, T0)
+    m = np.hstack([-g[:, None] * za, zb])
+    weight = np.ones(g.size)
+    theta = np.zeros(structure.n_params)
+    for _ in range(max(int(iterations), 0) + 1):
+        mw = m / weight[:, None]
+        gw = g / weight
+        rows = np.vstack([mw.real, mw.imag])
+        rhs = np.concatenate([gw.real, gw.imag])
+        scale = np.linalg.norm(rows, axis=0)
+        scale[scale == 0.0] = 1.0
+        theta = np.linalg.lstsq(rows / scale, rhs, rcond=None)[0] / scale
+        a_resp = 1.0 + za @ theta[:structure.na]
+        weight = np.maximum(np.abs(a_resp), 1e-12)
+    return theta
+
+
+def reduce_to_arx(plant: Plant, structure: ArxStructure, T0: float,
+                  band: Sequence[float] = DEFAULT_BAND, n: int = DEFAULT_POINTS,
+                  iterations: int = 10) -> np.ndarray:
+    """
+    Return the ARX ``theta`` of ``structure`` closest to ``plant`` sampled at ``T0``.
+
+    ``plant`` is ZOH-discretised (see the module docstring) and its response fitted over
+    ``band`` [Hz] with :func:`fit_arx_response`.
+    """
+    omega = band_grid(band, n)
+    return fit_arx_response(frequency_response(plant, T0, omega), omega, structure, T0,
+                            iterations)
+
+
+def model_error(theta, structure: ArxStructure, T0: float, true_plant: Plant,
+                band: Sequence[float] = DEFAULT_BAND, n: int = DEFAULT_POINTS) -> float:
+    """
+    Return ``||G_id - G_true||_2 / ||G_true||_2`` over ``n`` log-spaced points of ``band``.
+
+    ``G_id`` is the ARX model ``theta`` of ``structure`` at ``T0``; ``G_true`` the sampled
+    ``true_plant`` (ZOH for a continuous plant). The norms are Euclidean over the complex
+    responses at the grid points.
+    """
+    omega = band_grid(band, n)
+    g_true = frequency_response(true_plant, T0, omega)
+    g_id = arx_response(theta, structure, T0, omega)
+    return float(np.linalg.norm(g_id - g_true) / np.linalg.norm(g_true))
