@@ -46,7 +46,8 @@ def test_exact_arx_is_recovered(na, nb, d, theta):
     s = ArxStructure(na=na, nb=nb, d=d)
     model = ArxModel(theta, na=na, nb=nb, d=d, T0=T0)
     np.testing.assert_allclose(reduce_to_arx(model, s, T0), theta, rtol=0, atol=1e-9)
-    assert model_error(theta, s, T0, model) < 1e-11     # rounding only (poles near z = 1)
+    for norm in ('relative', 'absolute'):                # rounding only (poles near z = 1)
+        assert model_error(theta, s, T0, model, norm=norm) < 1e-11
 
 
 def test_first_order_continuous_plant_is_exactly_arx_1_1():
@@ -58,10 +59,12 @@ def test_first_order_continuous_plant_is_exactly_arx_1_1():
     np.testing.assert_allclose(reduce_to_arx(plant, s, T0), theta, rtol=0, atol=1e-9)
     assert model_error(theta, s, T0, plant) < 1e-12
     # a 10 % gain error is a relative error of exactly 0.1 at every frequency
-    assert model_error([a, 1.1 * theta[1]], s, T0, plant) == pytest.approx(0.1, rel=1e-9)
+    for norm in ('relative', 'absolute'):
+        assert model_error([a, 1.1 * theta[1]], s, T0, plant, norm=norm) == pytest.approx(
+            0.1, rel=1e-9)
 
 
-def test_model_error_is_the_relative_euclidean_norm_over_the_grid():
+def test_model_error_norms_over_the_grid():
     s = ArxStructure(na=1, nb=1, d=0)
     true = ArxModel([-0.9, 0.1], na=1, nb=1, T0=T0)
     other = [-0.8, 0.2]
@@ -71,7 +74,13 @@ def test_model_error_is_the_relative_euclidean_norm_over_the_grid():
     g_t = 0.1 * zinv / (1 - 0.9 * zinv)
     g_o = 0.2 * zinv / (1 - 0.8 * zinv)
     expected = np.sqrt(np.sum(np.abs(g_o - g_t) ** 2) / np.sum(np.abs(g_t) ** 2))
-    assert model_error(other, s, T0, true) == pytest.approx(expected, rel=1e-12)
+    assert model_error(other, s, T0, true, norm='absolute') == pytest.approx(expected,
+                                                                             rel=1e-12)
+    pointwise = np.sqrt(np.mean(np.abs(g_o / g_t - 1.0) ** 2))
+    assert model_error(other, s, T0, true) == pytest.approx(pointwise, rel=1e-12)
+    assert abs(pointwise - expected) > 0.02             # the two norms are not the same
+    with pytest.raises(ValueError, match='norm'):
+        model_error(other, s, T0, true, norm='max')
 
 
 def test_stand_linearisation_zoh_and_its_reduction():
@@ -86,7 +95,9 @@ def test_stand_linearisation_zoh_and_its_reduction():
     s = ArxStructure(na=3, nb=3, d=0)
     theta = reduce_to_arx(lin, s, T0)
     err = model_error(theta, s, T0, lin)
-    assert err < 1e-3                          # three poles are enough in 0.1-20 Hz
+    assert err < 0.01                          # three poles are enough in 0.1-20 Hz ...
+    s2 = ArxStructure(na=2, nb=2, d=0)         # ... two are not (docs/plant.md)
+    assert model_error(reduce_to_arx(lin, s2, T0), s2, T0, lin) > 0.1
     # the fit is the best of its kind: perturbing any parameter makes the error larger
     for i in range(s.n_params):
         bumped = np.array(theta)

@@ -24,8 +24,9 @@ plant?" - the oracle for what an identifier can at best deliver:
    discrete system;
 2. fit ``theta`` to its frequency response ``G(e^{j w T0})`` on a log-spaced grid over the
    loop's band (default 0.1-20 Hz). ``A G - z^-d B = 0`` is linear in ``theta`` (Levy's
-   equation error); Sanathanan-Koerner iterations divide each row by ``|A_prev|`` so the
-   fit converges to the output error ``G_id - G`` instead (default 10 iterations).
+   equation error); Sanathanan-Koerner iterations divide each row by ``|G| |A_prev|`` so
+   the fit converges to the relative output error ``G_id / G - 1`` instead (default 10
+   iterations).
 
 Why this and not balanced truncation or an impulse-response fit: the linearisation of the
 default stand has seven states, a spool at 60 Hz and a stiff pressure mode, while ARX(3, 3)
@@ -36,9 +37,16 @@ loop works in. The frequency fit minimises exactly the error :func:`model_error`
 over the band the controller cares about (``python -m servo_ident.studies.orders`` compares
 the three numbers on the default stand; the README section "Adaptation studies" quotes them).
 
-:func:`model_error` is ``||G_id - G_true||_2 / ||G_true||_2`` over a log-spaced grid of
-``n`` frequencies in the band: the Euclidean norm of the complex responses at the grid
-points (equal weight per log-frequency step).
+:func:`model_error` measures over a log-spaced grid of ``n`` frequencies in the band:
+
+* ``norm='relative'`` (default): ``sqrt(mean_k |G_id(w_k) / G_true(w_k) - 1|^2)``, the RMS
+  of the pointwise relative error. The cylinder is an integrator, ``|G|`` falls by 200
+  from 0.1 to 20 Hz, so this is the norm that weighs every frequency of the band alike;
+* ``norm='absolute'``: ``||G_id - G_true||_2 / ||G_true||_2``, the Euclidean norms of the
+  complex responses at the grid points; for an integrating plant it is dominated by the
+  lowest frequencies.
+
+Both are 0 for the true model and ``|c|`` for a gain error ``G_id = (1 + c) G_true``.
 """
 
 import math
@@ -55,6 +63,9 @@ DEFAULT_BAND = (0.1, 20.0)
 """The loop's band [Hz] over which models are compared."""
 DEFAULT_POINTS = 200
 """Grid points of the band (log-spaced)."""
+
+NORMS = ('relative', 'absolute')
+"""The norms :func:`model_error` offers."""
 
 Plant = Union[LinearModel, ArxModel, control.LTI]
 
@@ -118,8 +129,9 @@ def fit_arx_response(g: np.ndarray, omega: np.ndarray, structure: ArxStructure, 
     Return ``theta`` whose ARX response fits ``g`` at ``omega`` (Levy + Sanathanan-Koerner).
 
     Row ``k``: ``-g_k sum a_i zk^-i + sum b_j zk^-(d+j) = g_k`` (from ``A G = z^-d B``),
-    real and imaginary parts stacked, each divided by ``|A_prev(zk)|`` of the previous
-    iteration (1 for the first), solved by least squares. A response that is exactly ARX of
+    real and imaginary parts stacked, each divided by ``|g_k| |A_prev(zk)|`` (``A_prev``
+    of the previous iteration, 1 for the first), solved by least squares: the fixed point
+    minimises the relative error ``|G_id / g - 1|`` of :func:`model_error`. A response that is exactly ARX of
     this structure satisfies every row, so the first solve already returns it.
     """
     g = np.asarray(g, dtype=complex).ravel()
@@ -129,7 +141,8 @@ def fit_arx_response(g: np.ndarray, omega: np.ndarray, structure: ArxStructure, 
                          'frequencies')
     za, zb = _basis(structure, omega, T0)
     m = np.hstack([-g[:, None] * za, zb])
-    weight = np.ones(g.size)
+    g_abs = np.maximum(np.abs(g), np.finfo(float).tiny)
+    weight = g_abs.copy()
     theta = np.zeros(structure.n_params)
     for _ in range(max(int(iterations), 0) + 1):
         mw = m / weight[:, None]
@@ -140,7 +153,7 @@ def fit_arx_response(g: np.ndarray, omega: np.ndarray, structure: ArxStructure, 
         scale[scale == 0.0] = 1.0
         theta = np.linalg.lstsq(rows / scale, rhs, rcond=None)[0] / scale
         a_resp = 1.0 + za @ theta[:structure.na]
-        weight = np.maximum(np.abs(a_resp), 1e-12)
+        weight = np.maximum(np.abs(a_resp), 1e-12) * g_abs
     return theta
 
 
@@ -159,15 +172,21 @@ def reduce_to_arx(plant: Plant, structure: ArxStructure, T0: float,
 
 
 def model_error(theta, structure: ArxStructure, T0: float, true_plant: Plant,
-                band: Sequence[float] = DEFAULT_BAND, n: int = DEFAULT_POINTS) -> float:
+                band: Sequence[float] = DEFAULT_BAND, n: int = DEFAULT_POINTS,
+                norm: str = 'relative') -> float:
     """
-    Return ``||G_id - G_true||_2 / ||G_true||_2`` over ``n`` log-spaced points of ``band``.
+    Return the error of the ARX model ``theta`` against ``true_plant`` over ``band`` [Hz].
 
     ``G_id`` is the ARX model ``theta`` of ``structure`` at ``T0``; ``G_true`` the sampled
-    ``true_plant`` (ZOH for a continuous plant). The norms are Euclidean over the complex
-    responses at the grid points.
+    ``true_plant`` (ZOH for a continuous plant), both at ``n`` log-spaced frequencies.
+    ``norm='relative'``: ``sqrt(mean |G_id / G_true - 1|^2)``; ``norm='absolute'``:
+    ``||G_id - G_true||_2 / ||G_true||_2`` (see the module docstring).
     """
+    if norm not in NORMS:
+        raise ValueError(f'norm must be one of {", ".join(NORMS)}, got {norm!r}')
     omega = band_grid(band, n)
     g_true = frequency_response(true_plant, T0, omega)
     g_id = arx_response(theta, structure, T0, omega)
+    if norm == 'relative':
+        return float(np.sqrt(np.mean(np.abs(g_id / g_true - 1.0) ** 2)))
     return float(np.linalg.norm(g_id - g_true) / np.linalg.norm(g_true))
