@@ -13,20 +13,24 @@
 # limitations under the License.
 
 """
-Estimator presets (estimation.presets) and the study helpers (studies.experiment).
+Estimator presets (estimation.presets) and the helpers of the adaptation studies.
 
 ``paper`` must be the shipped defaults bit for bit, so the ``paper`` report's numbers stay
 what test_cli and test_validation pin; other presets must only change their listed options.
 """
 
+import control
 import numpy as np
 import pytest
 
+from servo_ident.control.reduction import model_error
 from servo_ident.estimation.methods import make_estimator, method_options, METHODS
 from servo_ident.estimation.presets import preset_names, preset_options, PRESETS
 from servo_ident.estimation.regressor import ArxStructure
+from servo_ident.plant.linearise import LinearModel
 from servo_ident.studies.experiment import (decimate, load_hydraulic, prbs_record, Record,
                                             run_recursive, settle_time)
+from servo_ident.studies.orders import balanced_truncation_arx
 
 S32 = ArxStructure(na=3, nb=2, d=0)
 
@@ -96,3 +100,12 @@ def test_prbs_record_is_reproducible_and_applies_the_jump():
     np.testing.assert_array_equal(a.y[:151], c.y[:151])   # readings up to the change agree
     assert not np.array_equal(a.y_true[152:], c.y_true[152:])
     assert set(np.unique(np.round(np.abs(a.u), 3))) == {0.05}
+
+
+def test_balanced_truncation_keeps_an_exact_third_order_plant():
+    w, zeta, k = 2 * np.pi * 59.0, 0.05, 0.4
+    ss = control.ss(control.tf([k * w * w], [1.0, 2 * zeta * w, w * w, 0.0]))
+    lin = LinearModel(a=ss.A, b=ss.B, c=ss.C, d=ss.D, x_op=np.zeros(3), u_op=0.0)
+    theta, sv = balanced_truncation_arx(lin, 1e-3, keep=2)
+    assert sv.size == 2 and np.all(sv > 0)
+    assert model_error(theta, ArxStructure(na=3, nb=3, d=0), 1e-3, lin) < 1e-8

@@ -25,17 +25,18 @@ plant?" - the oracle for what an identifier can at best deliver:
 2. fit ``theta`` to its frequency response ``G(e^{j w T0})`` on a log-spaced grid over the
    loop's band (default 0.1-20 Hz). ``A G - z^-d B = 0`` is linear in ``theta`` (Levy's
    equation error); Sanathanan-Koerner iterations divide each row by ``|G| |A_prev|`` so
-   the fit converges to the relative output error ``G_id / G - 1`` instead (default 10
-   iterations).
+   the fit approaches the minimum of the relative output error ``G_id / G - 1`` instead
+   (default 10 iterations).
 
-Why this and not balanced truncation or an impulse-response fit: the linearisation of the
-default stand has seven states, a spool at 60 Hz and a stiff pressure mode, while ARX(3, 3)
-has three poles. Balanced truncation keeps the states with the most energy over all
-frequencies and then needs a separate exact conversion; an impulse-response (time-domain)
-least-squares fit weighs the samples, i.e. mostly the integrator's ramp, not the band the
-loop works in. The frequency fit minimises exactly the error :func:`model_error` measures,
-over the band the controller cares about (``python -m servo_ident.studies.orders`` compares
-the three numbers on the default stand; the README section "Adaptation studies" quotes them).
+Why this and not balanced truncation or a time-domain fit (measured by
+``python -m servo_ident.studies.orders`` on the default stand, ARX(3, 3), 0.1-20 Hz):
+the linearisation has six states, and balanced truncation to the integrator plus two
+states keeps the slow real pole (-0.5 1/s) and splits the hydraulic resonance pair (Hankel
+singular values 0.124, 0.0108, 0.0104, ...), error 0.335 at 1 ms; the least-squares
+fit of the noise-free response to a PRBS weighs the samples, i.e. the high frequencies
+of the one-step error, error 0.85 at 1 ms and 0.13 at 5 ms. The frequency fit targets
+the error :func:`model_error` measures over the band the controller cares about:
+0.0059 at 1 ms, 0.0024 at 5 ms.
 
 :func:`model_error` measures over a log-spaced grid of ``n`` frequencies in the band:
 
@@ -130,9 +131,10 @@ def fit_arx_response(g: np.ndarray, omega: np.ndarray, structure: ArxStructure, 
 
     Row ``k``: ``-g_k sum a_i zk^-i + sum b_j zk^-(d+j) = g_k`` (from ``A G = z^-d B``),
     real and imaginary parts stacked, each divided by ``|g_k| |A_prev(zk)|`` (``A_prev``
-    of the previous iteration, 1 for the first), solved by least squares: the fixed point
-    minimises the relative error ``|G_id / g - 1|`` of :func:`model_error`. A response that is exactly ARX of
-    this structure satisfies every row, so the first solve already returns it.
+    of the previous iteration, 1 for the first), solved by least squares. Its fixed point
+    is close to the minimum of the relative error ``|G_id / g - 1|`` of :func:`model_error`
+    (SK is not exactly the nonlinear least-squares optimum). A response that is exactly
+    ARX of this structure satisfies every row, so the first solve already returns it.
     """
     g = np.asarray(g, dtype=complex).ravel()
     omega = np.asarray(omega, dtype=float).ravel()

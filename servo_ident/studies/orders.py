@@ -131,6 +131,70 @@ def reductions(decimations=DECIMATIONS, orders=(1, 2, 3, 4)) -> List[Dict]:
     return out
 
 
+def balanced_truncation_arx(lin, T0: float, keep: int = 2) -> tuple:
+    """
+    Return ``(theta, hankel_sv)``: ARX(keep + 1, keep + 1) of a balanced truncation.
+
+    The integrator is split off (ordered real Schur form, decoupled with a Sylvester
+    equation), the stable part is balanced with its Gramians and truncated to ``keep``
+    states, the integrator is put back and the result ZOH-discretised at ``T0``; its
+    transfer function is then exactly ARX. ``hankel_sv`` are the Hankel singular values of
+    the stable part.
+    """
+    import control
+    import scipy.linalg as sl
+    a, b, c = lin.a, lin.b, lin.c
+    tol = 1e-6 * float(np.max(np.abs(np.linalg.eigvals(a))))
+    t, z, n1 = sl.schur(a, output='real', sort=lambda re, im: abs(complex(re, im)) < tol)
+    x = sl.solve_sylvester(t[:n1, :n1], -t[n1:, n1:], -t[:n1, n1:])
+    s = np.eye(a.shape[0])
+    s[:n1, n1:] = x
+    si = np.linalg.inv(s)
+    at, bt, ct = si @ t @ s, si @ z.T @ b, c @ z @ s
+    a2, b2, c2 = at[n1:, n1:], bt[n1:], ct[:, n1:]
+    wc = sl.solve_continuous_lyapunov(a2, -b2 @ b2.T)
+    wo = sl.solve_continuous_lyapunov(a2.T, -c2.T @ c2)
+    lc = np.linalg.cholesky((wc + wc.T) / 2)
+    lo = np.linalg.cholesky((wo + wo.T) / 2)
+    u, sv, vt = np.linalg.svd(lo.T @ lc)
+    scale = np.diag(sv[:keep] ** -0.5)
+    left, right = scale @ u[:, :keep].T @ lo.T, lc @ vt[:keep].T @ scale
+    ar = sl.block_diag(at[:n1, :n1], left @ a2 @ right)
+    br = np.vstack([bt[:n1], left @ b2])
+    cr = np.hstack([ct[:, :n1], c2 @ right])
+    tf = control.c2d(control.ss2tf(control.ss(ar, br, cr, 0.0)), T0, 'zoh')
+    num = np.asarray(tf.num[0][0], dtype=float).ravel()
+    den = np.asarray(tf.den[0][0], dtype=float).ravel()
+    num = np.concatenate([np.zeros(den.size - num.size), num]) / den[0]
+    return np.concatenate([den[1:] / den[0], num[1:]]), sv
+
+
+def reduction_methods(decimations=(1, 5)) -> List[Dict]:
+    """
+    Compare three ways to an ARX(3, 3) of the linearisation by their model error.
+
+    Frequency fit (:func:`reduce_to_arx`), balanced truncation (:func:`balanced_truncation_arx`)
+    and the least-squares ARX fit of the noise-free ZOH response to a +-1 PRBS
+    (4000 samples, the time-domain equation error).
+    """
+    import control
+    from servo_ident.control.reduction import sampled_plant
+    lin = linearise(PlantParams())
+    s = ArxStructure(na=3, nb=3, d=0)
+    out = []
+    for dec in decimations:
+        T0 = 1e-3 * dec
+        u = np.sign(np.random.default_rng(0).standard_normal(4000))
+        y = np.asarray(control.forced_response(sampled_plant(lin, T0), U=u).outputs).ravel()
+        bt, sv = balanced_truncation_arx(lin, T0)
+        out.append({'T0': T0,
+                    'frequency_fit': model_error(reduce_to_arx(lin, s, T0), s, T0, lin),
+                    'balanced_truncation': model_error(bt, s, T0, lin),
+                    'prbs_response_ls': model_error(arx_least_squares(u, y, s), s, T0, lin),
+                    'hankel_sv': sv.tolist()})
+    return out
+
+
 def print_tables(summary: List[Dict], red: List[Dict], stream=sys.stdout) -> None:
     """Print the sweep and the reduction tables."""
     print('Batch LS ARX(n,n) on the stand, fit first 10 s, validate last 10 s '
@@ -193,6 +257,13 @@ def main(argv=None) -> int:
     summary = summarise(rows)
     red = reductions()
     print_tables(summary, red)
+    methods = reduction_methods()
+    print('\nARX(3,3) of the linearisation three ways, model error over 0.1-20 Hz:')
+    for m in methods:
+        print(f'  T0 = {1e3 * m["T0"]:g} ms: frequency fit {m["frequency_fit"]:.4f}, '
+              f'balanced truncation {m["balanced_truncation"]:.4f}, LS fit of the PRBS '
+              f'response {m["prbs_response_ls"]:.4f}; Hankel singular values of the stable '
+              'part ' + ', '.join(f'{v:.3g}' for v in m['hankel_sv']))
     plot_sweep(summary, out / 'whiteness_sweep.png')
     figs = {}
     for name, (amp, dec) in {'orders_1ms_default': (0.05, 1),
@@ -207,7 +278,8 @@ def main(argv=None) -> int:
                        'rms_one_step': r.validation.rms_one_step, 'aic': r.aic}
                       for r in recs]
     (out / 'results.json').write_text(json.dumps(
-        {'summary': summary, 'per_seed': rows, 'reductions': red, 'figures': figs},
+        {'summary': summary, 'per_seed': rows, 'reductions': red,
+         'reduction_methods': methods, 'figures': figs},
         indent=1, default=str))
     print(f'\nFigs. 7-8 at 1 ms and 5 ms (seed 1, +-0.05): {json.dumps(figs)}')
     print(f'written to {out}/')
