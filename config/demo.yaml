@@ -28,6 +28,7 @@ plant:
     lockstep_timeout: 5.0       # wall s to wait for a command before holding the last one:
                                 # long, because a late command is applied to the next sample
                                 # and delays every later one (a busy machine stalls > 0.1 s)
+    lockstep_subscribers: 2     # the identifier and the MIAC both see sample 0
     publish_pressures: false    # not used by the demo (saves two messages per sample)
     supply_pressure: 1.0e+7     # 10 MPa nominal
     supply_tau: 0.03            # regulated supply: a setpoint change settles in ~0.1 s
@@ -40,7 +41,7 @@ identifier:
     order: 3                    # the paper's ARX(3) (integrator + hydraulic resonance)
     method: awrls               # the paper's adaptive directional forgetting
     p0: 1.0e+6
-    diagnostics_period: 0.5     # the MIAC reads its health from these
+    diagnostics_period: 0.5     # /diagnostics for people; the MIAC reads /servo/ident/model
 
 miac:
   ros__parameters:

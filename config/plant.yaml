@@ -17,8 +17,11 @@ plant:
                                 # -> valve centred, log + diagnostics WARN
     lockstep_timeout: 0.1       # [run time] lockstep: wall s to wait for a sample's command,
                                 # then hold the previous one (counted)
-    lockstep_wait: 10.0         # [run time] lockstep: wall s to wait at start for a joint-state
-                                # subscriber and a command publisher
+    lockstep_wait: 10.0         # [run time] lockstep: wall s to wait at start for the
+                                # joint-state subscribers and a command publisher
+    lockstep_subscribers: 1     # lockstep: joint-state subscribers to wait for (2 = the
+                                # identifier and the MIAC; a sample sent before a reader is
+                                # matched is lost to it)
     publish_pressures: true     # [run time] publish /servo/pressure_a, /servo/pressure_b
     diagnostics_period: 0.5     # [run time] plant s between /diagnostics (realtime: and
                                 # >= 1 per wall s; lockstep: on sample time only)

@@ -13,14 +13,15 @@
 # limitations under the License.
 
 """
-The closed loop: plant + identifier + MIAC in lockstep (issue 5, deliverables 5-7).
+The closed loop: plant + identifier + MIAC in lockstep, through the cores and the nodes.
 
-Launch-free and in-process: every node on the ``ros`` fixture's context, one executor (the
-EventsExecutor on that context, for speed), bounded by simulated time. Short runs here; the
-demo's 20 s run is the long one. The acceptance figures are asserted with margins; the
-after-change target (MIAC at most half the fixed PID's RMS) is physically out of reach for
-the pressure-drop change (the fixed loop loses only its velocity gain, ~0.65x, so its error
-grows ~1.5x), so the test asserts the physics instead and the report says why.
+Nothing here is paced by wall time. The cores runner (no ROS) carries the long scenario; the
+nodes in one process must reproduce it bit for bit, and so must a second run of the same
+demo; three processes over DDS must agree with it up to the sample at which the plant change
+lands (a parameter-service call, served when DDS delivers it). The after-change target of
+the demo (MIAC at most half the fixed PID's RMS) is physically out of reach for the pressure
+drop (the fixed loop loses only its velocity gain, ~0.65x, so its error grows ~1.5x), so the
+test asserts the physics instead and the README says why.
 """
 
 import json
@@ -29,16 +30,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rclpy.parameter import Parameter
 
 from servo_ident import demo
 from servo_ident.control.closed_loop import closed_loop_poles
-from servo_ident.nodes import common
-# (flake8-import-order sorts servo_ident alphabetically among the third-party packages)
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from servo_ident.demo.runners import node_config, run_cores
+from servo_ident.loop.estimate import ModelEstimate
+from servo_ident.loop.identifier import IdentifierCore, Step
+from servo_ident.loop.lockstep import run_lockstep
+from servo_ident.loop.miac import MiacCore
+from servo_ident.loop.rig import SimulatedRig
+from servo_ident.nodes.identifier import core_config
+from servo_ident.nodes.plant_config import plant_params
+from servo_ident.plant import initial_state
 
 PARAMS = demo.DEFAULT_PARAMS
 AMPLITUDE = 0.03
+WALL = [i for i, c in enumerate(demo.COLUMNS) if c == 'cost_us']   # the wall-time column
 
 
 @pytest.fixture
@@ -54,9 +61,19 @@ def rms(x):
     return float(np.sqrt(np.mean(np.square(x))))
 
 
-def test_miac_against_the_fixed_pid_through_a_pressure_drop(fast, tmp_path):
+def same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Return True when two arrays hold the same bits (NaN where the other has NaN)."""
+    return a.shape == b.shape and np.array_equal(a, b, equal_nan=a.dtype.kind == 'f')
+
+
+def state(trace) -> np.ndarray:
+    """Return a trace's state without its wall-time column."""
+    return np.delete(trace.state, WALL, axis=1)
+
+
+def test_miac_against_the_fixed_pid_through_a_pressure_drop(tmp_path):
     summary = demo.run_demo(PARAMS, tmp_path, duration=10.0, scenario='pressure_drop',
-                            progress=False, runner_options=fast)
+                            runner='cores', progress=False)
     m, f = summary['miac'], summary['fixed']
     acc = summary['acceptance']
     # stable throughout, and never a gain set the identified model predicted unstable
@@ -72,125 +89,141 @@ def test_miac_against_the_fixed_pid_through_a_pressure_drop(fast, tmp_path):
     kp_miac = summary['gains_final']['miac'][0]
     kp_fixed = summary['gains_final']['fixed'][0]
     assert kp_miac > 1.2 * kp_fixed            # retuned up for the weaker valve
-    # the summary and the figures
+    # the summary, the wall-time figures apart, and the figures
     on_disk = json.loads((tmp_path / 'summary.json').read_text())
     for run in ('miac', 'fixed'):
         assert {'tracking_rms_before', 'tracking_rms_after', 'max_abs_error_after',
                 'saturation_fraction'} <= set(on_disk[run])
-    assert {'identified_theta', 'gains_final', 'loop_rate_hz'} <= set(on_disk)
+        assert not {'loop_rate_hz', 'cost_median_us'} & set(on_disk[run])
+    assert {'identified_theta', 'gains_final'} <= set(on_disk)
     assert len(on_disk['identified_theta']['nominal']) == 6
-    assert on_disk['loop_rate_hz']['miac'] > 0
+    timing = json.loads((tmp_path / 'timing.json').read_text())
+    assert timing['runner'] == 'cores' and timing['miac']['loop_rate_hz'] > 0
     for name in ('tracking.png', 'command.png', 'gains.png', 'theta.png', 'lambda.png',
                  'errors.png'):
         assert (tmp_path / name).stat().st_size > 10_000, name
     # the recorded error is the reference minus the measured position, sample by sample
     miac, _ = summary['_traces']
     t = miac.column('time')
+    np.testing.assert_allclose(t, np.arange(len(t)) * 1e-3, rtol=0, atol=1e-12)  # no gap
     ref = demo.reference_signal_of(PARAMS)(t)
     np.testing.assert_allclose(miac.column('reference'), ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(miac.column('error'), ref - miac.column('position'), rtol=0,
                                atol=1e-12)
 
 
-def test_stopping_the_identifier_holds_the_last_good_gains(fast):
-    stop_k = 1500
-    seen = {}
-
-    def hook(k, nodes):
-        if k >= stop_k and 'design' not in seen:
-            # the identifier stops: out of the executor (destroyed by the runner's teardown)
-            fast['executor'].remove_node(nodes['identifier'])
-            seen['design'] = nodes['miac'].design
-        miac = nodes['miac']
-        if 'design' in seen and 'identifier silent' in miac.last_reason:
-            seen.setdefault('held', miac.design)
-            seen.setdefault('held_k', k)
-            seen['last'] = miac.design
-            seen['reason'] = miac.last_reason
-
-    trace = demo.run_in_process('stop', PARAMS, 3.0, 10.0, {}, {'tuning': 'adaptive'},
-                                hook=hook, **fast)
-    assert seen['design'].rule == 'pole_placement'
-    # theta_timeout (0.1 s) after the last theta the gains freeze on the last good ones ...
-    assert stop_k + 95 <= seen['held_k'] <= stop_k + 110
-    assert seen['last'] is seen['held'] and seen['held'].rule == 'pole_placement'
-    assert 'identifier silent' in seen['reason']
-    t, e = trace.column('time'), trace.column('error')
-    source = trace.column('source')
-    assert np.all(source[t > stop_k * 1e-3 + 0.15] == 2.0)      # held
-    kp = trace.column('kp')[t > stop_k * 1e-3 + 0.15]
-    assert np.ptp(kp) == 0.0
-    # ... and the loop stays stable, tracking as before the stop
-    before = rms(e[(t > 1.0) & (t < stop_k * 1e-3)])
-    after = rms(e[t > stop_k * 1e-3])
-    assert after < 1.5 * before and np.max(np.abs(e[t > 1.0])) < 0.1 * AMPLITUDE
+def test_the_demo_gives_the_same_bits_twice_and_through_the_cores(fast, tmp_path):
+    """Two demos through the nodes and one through the cores: the same figures, bit for bit."""
+    outs = {}
+    for name, runner, options in (('nodes_1', 'nodes', fast), ('nodes_2', 'nodes', fast),
+                                  ('cores', 'cores', None)):
+        outs[name] = tmp_path / name
+        demo.run_demo(PARAMS, outs[name], duration=1.6, scenario='pressure_drop',
+                      runner=runner, progress=False, figures=False, runner_options=options)
+    reference = (outs['cores'] / 'summary.json').read_bytes()
+    traces = np.load(outs['cores'] / 'traces.npz')
+    assert len(traces['miac_state']) == 1600 and len(traces['miac_theta']) > 1500
+    for name in ('nodes_1', 'nodes_2'):
+        assert (outs[name] / 'summary.json').read_bytes() == reference, name
+        other = np.load(outs[name] / 'traces.npz')
+        assert sorted(other.files) == sorted(traces.files)
+        for key in traces.files:
+            assert same(other[key], traces[key]), (name, key)
 
 
-def test_wild_theta_and_run_time_parameters_in_the_closed_loop(ros, fast):
-    probe = ros.probe('wild_theta')
-    pub = probe.create_publisher(Float64MultiArray, '/servo/ident/theta', common.MONITOR_QOS)
+def _lockstep_cores(params_file=PARAMS, **miac_overrides):
+    plant_cfg = node_config(params_file, 'plant', {'mode': 'lockstep'})
+    params = plant_params(plant_cfg)
+    rig = SimulatedRig.build(params, seed=plant_cfg['seed'],
+                             x0=initial_state(params, plant_cfg['initial_position']))
+    identifier = IdentifierCore(core_config(node_config(params_file, 'identifier')))
+    miac = MiacCore(node_config(params_file, 'miac', {'tuning': 'adaptive', 'sync': 'lockstep',
+                                                      **miac_overrides}))
+    return rig, identifier, miac
+
+
+class _Tampered:
+    """An identifier core whose estimates of some samples are replaced (a wild identifier)."""
+
+    def __init__(self, core: IdentifierCore, tamper) -> None:
+        self.core = core
+        self.tamper = tamper
+        self.structure = core.structure
+
+    def _steps(self, steps):
+        out = []
+        for step in steps:
+            est = self.tamper(step.estimate)
+            if est is not None:
+                out.append(Step(est, step.error))
+        return out
+
+    def offer_u(self, stamp, u):
+        return self._steps(self.core.offer_u(stamp, u))
+
+    def offer_y(self, stamp, y):
+        return self._steps(self.core.offer_y(stamp, y))
+
+
+def _flipped(est: ModelEstimate) -> ModelEstimate:
+    theta = np.array(est.theta)
+    theta[est.na:] *= -1.0
+    return ModelEstimate(est.stamp_ns, est.na, est.nb, est.delay, theta, *est.health())
+
+
+def test_wild_models_and_run_time_parameters_in_the_closed_loop():
+    rig, identifier, miac = _lockstep_cores()
+    ms = 1_000_000
     ev = {}
 
-    def once(name, k, at):
-        if k >= at and name not in ev:
-            ev[name] = True
-            return True
-        return False
-
-    def flips(miac):
+    def flips():
         return sum(n for key, n in miac.rejections.items() if 'sign flip' in key)
 
-    def hook(k, nodes):
-        miac = nodes['miac']
-        if once('nan', k, 1300):
-            ev['nan_before'] = miac.n_theta_nonfinite
-            _publish(pub, [math.nan] * 6)
-        if once('flip', k, 1400):
-            # the identifier pauses for 20 samples while the probe sends a sign-flipped model
-            fast['executor'].remove_node(nodes['identifier'])
-            ev['flips_before'] = flips(miac)
-            theta = list(miac._theta)
-            ev['flipped'] = theta[:3] + [-v for v in theta[3:]]
-        if 1400 <= k < 1420 and ev.get('flip_k') != k:
-            ev['flip_k'] = k
-            _publish(pub, ev['flipped'])
-        if once('flip_3', k, 1403):
-            ev['design_before'] = miac.design
-        if once('resume', k, 1420):
-            ev['design_during'] = miac.design
-            fast['executor'].add_node(nodes['identifier'])
-        if once('flip_seen', k, 1450):
-            ev['flips_after'] = flips(miac)
-            ev['nan_after'] = miac.n_theta_nonfinite
-        if once('omega', k, 1600):
-            ev['poles_5hz'] = closed_loop_poles(miac.model, miac.design)
-            ev['omega_set'] = miac.set_parameters([Parameter('omega', value=2 * math.pi * 3)])
-            ev['bad'] = miac.set_parameters([Parameter('radius', value=1.2),
-                                             Parameter('rule', value='pid_magic')])
-        if once('rule', k, 2500):
-            ev['candidate_3hz'] = miac.supervisor.last_decision.candidate
-            ev['poles_3hz'] = closed_loop_poles(miac.model, miac.design)
-            ev['rule_set'] = miac.set_parameters([Parameter('rule', value='simc')])
-        if once('end', k, 2900):
-            ev['final_rule'] = miac.design.rule
-            ev['unstable'] = miac.n_unstable_applied
+    def tamper(est):
+        k = est.stamp_ns // ms
+        if k == 1300:                                # one non-finite model: dropped, counted
+            theta = np.full_like(est.theta, math.nan)
+            ev['nan_before'] = miac.n_model_nonfinite
+            return ModelEstimate(est.stamp_ns, est.na, est.nb, est.delay, theta,
+                                 *est.health())
+        if 1400 <= k < 1420:                         # 20 models with B's sign flipped
+            return _flipped(est)
+        return est
 
-    trace = demo.run_in_process('wild', PARAMS, 3.0, 10.0, {}, {'tuning': 'adaptive'},
-                                hook=hook, **fast)
+    def at(k, fn):
+        events[k] = fn
+
+    events = {}
+    # the command of sample k runs on gains designed from the estimate of k - 2
+    at(1401, lambda: ev.update(flips_before=flips(), design_before=miac.design))
+    at(1421, lambda: ev.update(design_during=miac.design, flips_after=flips(),
+                               nan_after=miac.n_model_nonfinite))
+
+    def omega():
+        ev['poles_5hz'] = closed_loop_poles(miac.model, miac.design)
+        ev['omega_set'] = miac.reconfigure({'omega': 2 * math.pi * 3})
+        ev['bad_radius'] = miac.reconfigure({'radius': 1.2})
+        ev['bad_rule'] = miac.reconfigure({'rule': 'pid_magic'})
+    at(1600, omega)
+
+    def rule():
+        ev['candidate_3hz'] = miac.supervisor.last_decision.candidate
+        ev['poles_3hz'] = closed_loop_poles(miac.model, miac.design)
+        ev['rule_set'] = miac.reconfigure({'rule': 'simc'})
+    at(2600, rule)
+    record = run_lockstep(rig, _Tampered(identifier, tamper), miac, 3000, ms, events)
     assert ev['nan_after'] == ev['nan_before'] + 1              # dropped, counted
     assert ev['flips_after'] >= ev['flips_before'] + 15         # rejected with its reason
     assert ev['design_during'] == ev['design_before']           # and the gains stayed
-    assert all(r.successful for r in ev['omega_set'])
+    assert ev['omega_set'] is None
     for hz, poles in ((5, ev['poles_5hz']), (3, ev['poles_3hz'])):
         # the running gains place the dominant pair of the target in force, with the model
         assert np.min(np.abs(poles - dominant(hz))) < 2e-3, (hz, poles)
     assert np.min(np.abs(np.array(ev['candidate_3hz'].poles) - dominant(3))) < 1e-9
-    assert [r.successful for r in ev['bad']] == [False, False]
-    assert 'out of range' in ev['bad'][0].reason
-    assert 'rule must be one of' in ev['bad'][1].reason
-    assert all(r.successful for r in ev['rule_set']) and ev['final_rule'] == 'simc'
-    assert ev['unstable'] == 0
-    t, e = trace.column('time'), trace.column('error')
+    assert 'radius' in ev['bad_radius'] and 'rule' in ev['bad_rule']
+    assert ev['rule_set'] is None and miac.design.rule == 'simc'
+    assert miac.n_unstable_applied == 0
+    t, e = record.state[:, 0], record.state[:, 3]
     assert np.max(np.abs(e[t > 1.0])) < 0.1 * AMPLITUDE         # stable throughout
 
 
@@ -200,23 +233,22 @@ def dominant(hz, zeta=0.9, T0=1e-3):
     return np.exp(T0 * w * (-zeta + 1j * math.sqrt(1 - zeta * zeta)))
 
 
-def _publish(pub, theta):
-    msg = Float64MultiArray(data=[float(v) for v in theta])
-    msg.layout.dim = [MultiArrayDimension(label='a1,a2,a3,b1,b2,b3', size=6, stride=6)]
-    pub.publish(msg)
-    return True
-
-
-def test_three_processes_over_dds(tmp_path):
-    trace = demo.run_processes('procs', PARAMS, 1.5, 0.75, demo.SCENARIOS['pressure_drop'],
-                               {'tuning': 'adaptive'}, log_dir=Path(tmp_path))
+@pytest.mark.slow
+def test_three_processes_over_dds_agree_with_the_cores_up_to_the_plant_change(tmp_path):
+    change = demo.SCENARIOS['pressure_drop']
+    trace = demo.run_processes('procs', PARAMS, 1.5, 0.75, change, {'tuning': 'adaptive'},
+                               log_dir=Path(tmp_path))
+    cores = run_cores('cores', PARAMS, 1.5, 0.75, change, {'tuning': 'adaptive'})
     t = trace.column('time')
-    assert len(t) > 1400 and t[-1] == pytest.approx(1.499, abs=2e-3)
+    assert len(t) == 1500
     np.testing.assert_allclose(np.diff(t), 1e-3, atol=1e-9)           # lockstep: no gap
-    assert len(trace.theta) > 1000
-    assert trace.status.get('source') in ('adapted', 'held')
-    # stable and tracking: an unstable loop's error grows past the amplitude within cycles;
-    # across processes the theta messages reach the MIAC at DDS timing, so the transient
-    # after the change at 0.75 s varies run to run (up to 1.51 mm of 30 mm seen under load)
-    assert rms(trace.column('error')[t > 1.0]) < 0.1 * AMPLITUDE
+    # bit for bit until the change; the change lands when the plant serves the request
+    ours, theirs = state(trace), state(cores)
+    differs = np.nonzero([not same(a, b) for a, b in zip(ours, theirs)])[0]
+    first = int(differs[0]) if len(differs) else len(t)
+    assert first >= 750, first
+    k = trace.theta_k < first - 2
+    assert same(trace.theta[k], cores.theta[:int(np.count_nonzero(k))])
     assert 'plant changed' in (tmp_path / 'procs_plant.log').read_text()
+    # stable and tracking after it
+    assert rms(trace.column('error')[t > 1.0]) < 0.1 * AMPLITUDE

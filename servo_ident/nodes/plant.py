@@ -232,7 +232,7 @@ class Plant(Node):
         self._timeout_timer.reset()
 
     def _on_start_check(self) -> None:
-        peers = (self._pub_joint.get_subscription_count() > 0
+        peers = (self._pub_joint.get_subscription_count() >= self._cfg['lockstep_subscribers']
                  and self._sub_command.get_publisher_count() > 0)
         if peers or time.monotonic() >= self._wait_until:
             self._start_timer.cancel()

@@ -72,9 +72,13 @@ NODE_SPECS = (
          'is centred.', 0.001, 60.0),
     Spec('lockstep_timeout', 0.1, 'Lockstep: wall seconds to wait for the command of a '
          'sample before holding the previous one (counted).', 1e-4, 60.0),
-    Spec('lockstep_wait', 10.0, 'Lockstep: wall seconds to wait at start-up for a '
-         'joint-state subscriber and a command publisher before starting anyway.',
-         0.0, 3600.0),
+    Spec('lockstep_wait', 10.0, 'Lockstep: wall seconds to wait at start-up for '
+         'lockstep_subscribers joint-state subscribers and a command publisher before starting '
+         'anyway.', 0.0, 3600.0),
+    Spec('lockstep_subscribers', 1, 'Lockstep: joint-state subscribers to wait for before '
+         'the first sample (2 = the identifier and the MIAC: a sample sent before a reader '
+         'is matched is lost to it, and the run would start a sample late).', 1, 100,
+         read_only=True),
     Spec('publish_pressures', True, 'Publish the chamber pressures (FluidPressure).'),
     Spec('diagnostics_period', 0.5, 'Plant seconds between /diagnostics messages (realtime: '
          'and at least one per wall second).', 0.001, 3600.0),
