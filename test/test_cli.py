@@ -16,6 +16,7 @@
 
 import csv
 import json
+import os
 from pathlib import Path
 import re
 import subprocess
@@ -29,7 +30,10 @@ from servo_ident.estimation import ArxStructure, make_estimator, run_batch
 from servo_ident.estimation.validation import arx_least_squares, validate_model
 from test_data_io import U_TOPIC, write_bag, Y_TOPIC
 
-DATA = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'hydraulic_actuator.csv'
+# the shared data set beside the repository; SERVO_IDENT_SHARED_DATA overrides the directory
+# (for a checkout that does not sit next to shared/, such as a git worktree)
+DATA = Path(os.environ.get('SERVO_IDENT_SHARED_DATA') or
+            Path(__file__).resolve().parents[2] / 'shared' / 'data') / 'hydraulic_actuator.csv'
 REFERENCE = [-1.627939, 0.482985, 0.204824, -0.676455, 0.577403]
 ID_ARGS = [str(DATA), '--u', 'u', '--y', 'p', '--na', '3', '--nb', '2', '--delay', '0']
 

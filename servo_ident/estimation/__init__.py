@@ -18,7 +18,8 @@ from servo_ident.estimation.adf import AWRLS
 from servo_ident.estimation.base import Estimator, Update
 from servo_ident.estimation.batch import BatchResult, run_batch
 from servo_ident.estimation.kalman import KalmanRW
-from servo_ident.estimation.methods import make_estimator, method_options, METHODS
+from servo_ident.estimation.methods import (estimator_class, estimator_options,
+                                            make_estimator, method_options, METHODS)
 from servo_ident.estimation.ngrad import NormalisedGradient
 from servo_ident.estimation.regressor import ArxHistory, ArxStructure, regression_matrix
 from servo_ident.estimation.rls import RLS
@@ -28,6 +29,7 @@ from servo_ident.estimation.wrls import WRLS
 
 __all__ = [
     'ArxHistory', 'ArxStructure', 'AWRLS', 'BatchResult', 'Estimator', 'KalmanRW',
-    'make_estimator', 'method_options', 'METHODS', 'NormalisedGradient', 'regression_matrix',
+    'estimator_class', 'estimator_options', 'make_estimator', 'method_options', 'METHODS',
+    'NormalisedGradient', 'regression_matrix',
     'RLS', 'run_batch', 'Update', 'WindowLS', 'WRLS',
 ]

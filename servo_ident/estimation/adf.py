@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-AWRLS: recursive least squares with adaptive directional forgetting (estimators.md section 4).
+AWRLS: RLS with adaptive directional forgetting (``docs/estimators.md`` section 4).
 
 This is the paper's eq. (6) as corrected by the spec: Kulhavy's adaptive directional
 forgetting in the form of Bobal et al., *Digital Self-tuning Controllers* (2005).
@@ -21,11 +21,30 @@ forgetting in the form of Bobal et al., *Digital Self-tuning Controllers* (2005)
 
 import math
 
-from servo_ident.estimation.base import check_choice, check_float, Estimator
+from servo_ident.estimation.base import Estimator
 from servo_ident.estimation.regressor import ArxStructure
+from servo_ident.options import by_name, defaults, Option
 
 ADF_ORDERS = ('delayed', 'current')
 ADF_FORMULAS = ('book', 'kulhavy')
+OPTIONS = (
+    Option('rho', 0.99, 0.0, None, '1', 'constant rho of the factor formula (near 1)'),
+    Option('adf_order', 'delayed', None, None, '',
+           "when the new factor applies: delayed (the paper's eq. 6) or current (Kulhavy's)",
+           choices=ADF_ORDERS, kind='choice'),
+    Option('adf_formula', 'book', None, None, '',
+           'factor formula: book (Bobal et al.) or kulhavy', choices=ADF_FORMULAS,
+           kind='choice'),
+    Option('phi_min', 1e-8, 1e-8, 1.0, '1', 'lower clamp of the directional factor phi',
+           low_open=False),
+    Option('xi_min', 1e-12, 0.0, None, '1',
+           "smallest xi = z' C z for which the directional update runs", low_open=False),
+    Option('Lam0', 0.001, 0.0, None, '1', 'initial weighted error sum Lambda_0'),
+    Option('nu0', 1e-6, 0.0, None, 'samples', 'initial memory length nu_0', low_open=False),
+)
+"""Options of :class:`AWRLS` (``docs/estimators.md`` section 4)."""
+_D = defaults(OPTIONS)
+_O = by_name(OPTIONS)
 LAM_FLOOR = 1e-300
 """Lower bound kept on ``Lam`` (section 4 safeguards: keep Lam > 0)."""
 
@@ -95,19 +114,20 @@ class AWRLS(Estimator):
     """
 
     method = 'awrls'
-    _option_names = ('rho', 'adf_order', 'adf_formula', 'phi_min', 'xi_min', 'Lam0', 'nu0')
+    OPTIONS = OPTIONS
 
-    def __init__(self, structure: ArxStructure, *, rho: float = 0.99,
-                 adf_order: str = 'delayed', adf_formula: str = 'book',
-                 phi_min: float = 1e-8, xi_min: float = 1e-12, Lam0: float = 0.001,
-                 nu0: float = 1e-6, p0=1e6, theta0=None, trace_max=None):
-        self._rho = check_float('rho', rho, low=0.0)
-        self._adf_order = check_choice('adf_order', adf_order, ADF_ORDERS)
-        self._adf_formula = check_choice('adf_formula', adf_formula, ADF_FORMULAS)
-        self._phi_min = check_float('phi_min', phi_min, low=1e-8, high=1.0, low_open=False)
-        self._xi_min = check_float('xi_min', xi_min, low=0.0, low_open=False)
-        self._Lam0 = check_float('Lam0', Lam0, low=0.0)
-        self._nu0 = check_float('nu0', nu0, low=0.0, low_open=False)
+    def __init__(self, structure: ArxStructure, *, rho: float = _D['rho'],
+                 adf_order: str = _D['adf_order'], adf_formula: str = _D['adf_formula'],
+                 phi_min: float = _D['phi_min'], xi_min: float = _D['xi_min'],
+                 Lam0: float = _D['Lam0'], nu0: float = _D['nu0'], p0=1e6, theta0=None,
+                 trace_max=None):
+        self._rho = _O['rho'].validate(rho)
+        self._adf_order = _O['adf_order'].validate(adf_order)
+        self._adf_formula = _O['adf_formula'].validate(adf_formula)
+        self._phi_min = _O['phi_min'].validate(phi_min)
+        self._xi_min = _O['xi_min'].validate(xi_min)
+        self._Lam0 = _O['Lam0'].validate(Lam0)
+        self._nu0 = _O['nu0'].validate(nu0)
         self._delayed = adf_order == 'delayed'
         self._book = adf_formula == 'book'
         super().__init__(structure, p0=p0, theta0=theta0, trace_max=trace_max)

@@ -33,13 +33,23 @@ symmetrisation step. ``z' theta`` is always evaluated the same way (:meth:`_outp
 
 import math
 import numbers
-from typing import NamedTuple, Optional, Tuple
+from typing import Dict, NamedTuple, Optional, Tuple
 
 import numpy as np
 
 from servo_ident.estimation.regressor import ArxHistory, ArxStructure
+from servo_ident.options import Option
 
 STATE_VERSION = 1
+COMMON_OPTIONS = (
+    Option('p0', 1e6, 0.0, None, 'parameter^2', 'initial covariance P0 = p0 I (or one value '
+           'per parameter)', kind='real_or_vector'),
+    Option('trace_max', None, 0.0, None, 'parameter^2', 'bound on trace(P): P is scaled '
+           'down when it exceeds it (None: off; not for ngrad / window)'),
+)
+"""Options every estimator takes (``theta0``, the initial estimate, is a plain vector)."""
+REGISTRY: Dict[str, type] = {}
+"""Estimator classes by method name, filled as the method modules are imported."""
 _sum = np.add.reduce
 
 
@@ -165,8 +175,17 @@ class Estimator:
 
     method = ''
     """Method name as in ``METHODS``."""
+    OPTIONS: Tuple[Option, ...] = ()
+    """Method options, declared once per method module (``servo_ident.options``)."""
     _option_names: Tuple[str, ...] = ()
     _bounded = True     # trace_max applies (the method adapts a covariance)
+
+    def __init_subclass__(cls, **kwargs):
+        """Register a method class and derive its option names from ``OPTIONS``."""
+        super().__init_subclass__(**kwargs)
+        cls._option_names = tuple(opt.name for opt in cls.OPTIONS)
+        if cls.method and cls.__module__.startswith('servo_ident.estimation.'):
+            REGISTRY.setdefault(cls.method, cls)
 
     def __init__(self, structure: ArxStructure, *, p0=1e6, theta0=None, trace_max=None):
         if not isinstance(structure, ArxStructure):
@@ -519,15 +538,32 @@ class Estimator:
     @classmethod
     def from_state(cls, state: dict) -> 'Estimator':
         """Build the estimator a :meth:`state_dict` describes and load it."""
-        from servo_ident.estimation.methods import make_estimator
         try:
             method = state['method']
             structure = ArxStructure(**state['structure'])
             options = dict(state['options'])
         except (KeyError, TypeError) as exc:
             raise ValueError(f'malformed estimator state: {exc!r}') from None
-        est = make_estimator(method, structure, **options)
+        est = build_estimator(method, structure, **options)
         if cls is not Estimator and not isinstance(est, cls):
             raise ValueError(f'state is for method {method!r}, not a {cls.__name__}')
         est.load_state(state)
         return est
+
+
+def build_estimator(method: str, structure: ArxStructure, **options) -> Estimator:
+    """
+    Return a new estimator of the registered ``method`` (see ``make_estimator``).
+
+    Raises ValueError for an unknown method or an option the method does not declare.
+    """
+    if method not in REGISTRY:
+        raise ValueError(f'unknown method {method!r} (choose from {", ".join(REGISTRY)})')
+    cls = REGISTRY[method]
+    common = {opt.name for opt in COMMON_OPTIONS} | {'theta0'}
+    unknown = sorted(set(options) - set(cls._option_names) - common)
+    if unknown:
+        valid = ', '.join(cls._option_names) or 'none'
+        raise ValueError(f'option {unknown[0]!r} does not apply to method {method!r} '
+                         f'(its options: {valid})')
+    return cls(structure, **options)

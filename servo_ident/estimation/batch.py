@@ -26,13 +26,16 @@ its start-up (importing numba and loading the cached machine code, about half a 
 the environment variable ``SERVO_IDENT_ENGINE`` overrides the default.
 """
 
-from dataclasses import dataclass
 import os
 from typing import Callable, Optional
 
 import numpy as np
 
 from servo_ident.estimation.base import Estimator
+from servo_ident.estimation.result import BatchResult
+
+__all__ = ['AUTO_MIN_SAMPLES', 'BatchResult', 'ENGINE_ENV', 'ENGINES', 'run_batch',
+           'select_engine']
 
 ENGINES = ('auto', 'python', 'compiled')
 """Values of ``engine`` (and of the environment variable :data:`ENGINE_ENV`)."""
@@ -40,33 +43,6 @@ ENGINE_ENV = 'SERVO_IDENT_ENGINE'
 """Environment variable giving the engine when the caller passes none."""
 AUTO_MIN_SAMPLES = 50_000
 """Shortest record for which ``auto`` takes the compiled loop."""
-
-
-@dataclass(frozen=True)
-class BatchResult:
-    """
-    One row per :class:`~servo_ident.estimation.base.Update` of a :func:`run_batch` call.
-
-    Attributes
-    ----------
-    k : ndarray of int, shape (N,)
-        Sample index of each update's target.
-    theta : ndarray, shape (N, n_params)
-        Estimate after each update.
-    lam : ndarray, shape (N,)
-        Forgetting factor of each update.
-    error : ndarray, shape (N,)
-        A-priori prediction error of each update.
-
-    """
-
-    k: np.ndarray
-    theta: np.ndarray
-    lam: np.ndarray
-    error: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.k.size)
 
 
 def select_engine(est: Estimator, n_samples: int, engine: Optional[str] = None) -> str:

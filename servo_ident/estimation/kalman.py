@@ -12,13 +12,25 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Kalman filter for random-walk ARX parameters (estimators.md section 5)."""
+"""Kalman filter for random-walk ARX parameters (``docs/estimators.md`` section 5)."""
 
 import math
-import numbers
 
-from servo_ident.estimation.base import check_float, check_vector, Estimator
+import numpy as np
+
+from servo_ident.estimation.base import Estimator
 from servo_ident.estimation.regressor import ArxStructure
+from servo_ident.options import by_name, defaults, Option
+
+OPTIONS = (
+    Option('q', 1e-6, 0.0, None, 'parameter^2 per sample',
+           'random-walk variance of each parameter, Q = q I (or one value per parameter)',
+           low_open=False, kind='real_or_vector'),
+    Option('r2', 1.0, 0.0, None, 'y^2', 'measurement noise variance R2'),
+)
+"""Options of :class:`KalmanRW` (``docs/estimators.md`` section 5)."""
+_D = defaults(OPTIONS)
+_O = by_name(OPTIONS)
 
 
 class KalmanRW(Estimator):
@@ -44,16 +56,18 @@ class KalmanRW(Estimator):
     """
 
     method = 'kalman'
-    _option_names = ('q', 'r2')
+    OPTIONS = OPTIONS
 
-    def __init__(self, structure: ArxStructure, *, q=1e-6, r2: float = 1.0, p0=1e6,
+    def __init__(self, structure: ArxStructure, *, q=_D['q'], r2: float = _D['r2'], p0=1e6,
                  theta0=None, trace_max=None):
         super().__init__(structure, p0=p0, theta0=theta0, trace_max=trace_max)
-        if isinstance(q, numbers.Real) and not isinstance(q, bool):
-            self._q = check_float('q', q, low=0.0, low_open=False)
-        else:
-            self._q = check_vector('q', q, self._n, low=0.0, low_open=False)
-        self._r2 = check_float('r2', r2, low=0.0)
+        q = _O['q'].validate(q)
+        if isinstance(q, list):
+            if len(q) != self._n:
+                raise ValueError(f'q must have length {self._n} (n_params), got {len(q)}')
+            q = np.array(q)
+        self._q = q
+        self._r2 = _O['r2'].validate(r2)
 
     def _adapt(self, z, y):
         """Apply the Kalman step of section 5."""

@@ -61,9 +61,9 @@ import numpy as np
 from servo_ident.compiled import compiled, HAVE_NUMBA, inline, intrinsic, ir, numba, types
 from servo_ident.estimation.adf import AWRLS, LAM_FLOOR
 from servo_ident.estimation.base import Estimator
-from servo_ident.estimation.batch import BatchResult
 from servo_ident.estimation.kalman import KalmanRW
 from servo_ident.estimation.ngrad import NormalisedGradient
+from servo_ident.estimation.result import BatchResult
 from servo_ident.estimation.rls import RLS
 from servo_ident.estimation.wrls import WRLS
 
@@ -624,6 +624,24 @@ def _emulation_matches(n: int) -> bool:
     return True
 
 
+#: How the compiled loop takes each declared option of a method: the ``prm`` slot it is
+#: packed into, or where else it goes (``flags``, the ``q`` vector, or the initial state
+#: that ``state_dict`` carries). An option declared in a method's ``OPTIONS`` and missing
+#: here makes :func:`unsupported_reason` refuse the estimator, so the run falls back to the
+#: reference path instead of silently ignoring the option.
+KERNEL_OPTIONS = {
+    _RLS: {'lam': _P_LAM},
+    _WRLS: {'lam0': _P_LAM0, 'lam_init': 'state'},
+    _AWRLS: {'rho': _P_RHO, 'adf_order': 'flags', 'adf_formula': 'flags',
+             'phi_min': _P_PHI_MIN, 'xi_min': _P_XI_MIN, 'Lam0': 'state', 'nu0': 'state'},
+    _KALMAN: {'q': 'q', 'r2': _P_R2},
+    _NGRAD: {'gamma': _P_GAMMA, 'bias': _P_BIAS},
+}
+#: Neutral values of the ``prm`` slots a method does not use.
+_PRM_NEUTRAL = {_P_LAM: 1.0, _P_LAM0: 1.0, _P_RHO: 1.0, _P_PHI_MIN: 1.0, _P_XI_MIN: 0.0,
+                _P_R2: 1.0, _P_GAMMA: 0.0, _P_BIAS: 1.0}
+
+
 def unsupported_reason(est: Estimator) -> Optional[str]:
     """Return why the compiled loop cannot run ``est``, or None when it can."""
     if not HAVE_NUMBA:
@@ -631,6 +649,11 @@ def unsupported_reason(est: Estimator) -> Optional[str]:
     if type(est) not in METHOD_CODES:
         return (f'no compiled loop for {type(est).__name__} (method {est.method!r}); '
                 f'compiled: {", ".join(sorted(c.method for c in METHOD_CODES))}')
+    packed = KERNEL_OPTIONS[METHOD_CODES[type(est)]]
+    missing = [opt.name for opt in type(est).OPTIONS if opt.name not in packed]
+    if missing:
+        return (f'the compiled loop does not take option(s) {", ".join(missing)} of '
+                f'method {est.method!r}')
     return None
 
 
@@ -651,16 +674,20 @@ class _Run:
         self.d = s.d
         self.flags = np.array([
             method, int(state['frozen']), int(trace_max is not None),
-            int(opts.get('adf_order') == 'delayed'), int(opts.get('adf_formula') == 'book'),
+            int(method == _AWRLS and opts['adf_order'] == 'delayed'),
+            int(method == _AWRLS and opts['adf_formula'] == 'book'),
             s.first_update, s.na, s.d, dot_order(n) if order is None else order],
             dtype=np.int64)
-        self.prm = np.array([
-            opts.get('lam', 1.0), opts.get('lam0', 1.0), opts.get('rho', 1.0),
-            opts.get('phi_min', 1.0), opts.get('xi_min', 0.0), opts.get('r2', 1.0),
-            opts.get('gamma', 0.0), opts.get('bias', 1.0),
-            math.inf if trace_max is None else trace_max], dtype=float)
+        prm = dict(_PRM_NEUTRAL)
+        packing = KERNEL_OPTIONS[method]
+        for name, slot in packing.items():
+            if isinstance(slot, int):
+                prm[slot] = opts[name]
+        prm[_P_TRACE_MAX] = math.inf if trace_max is None else trace_max
+        self.prm = np.array([prm[slot] for slot in range(len(prm))], dtype=float)
         self.q = np.zeros(n)
-        self.q[:] = opts.get('q', 0.0)
+        if 'q' in packing:
+            self.q[:] = opts['q']
         self.S = np.array(state['theta'] + sum(state['P'], []), dtype=float)
         self.z = np.array(hist['z'], dtype=float)
         self.ring = np.zeros(max(s.d, 1))

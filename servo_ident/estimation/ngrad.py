@@ -12,14 +12,24 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Normalised-gradient (NLMS) estimator of ARX parameters (estimators.md section 5)."""
+"""Normalised-gradient (NLMS) estimator of ARX parameters (``docs/estimators.md`` section 5)."""
 
 import math
 
 import numpy as np
 
-from servo_ident.estimation.base import check_float, Estimator
+from servo_ident.estimation.base import Estimator
 from servo_ident.estimation.regressor import ArxStructure
+from servo_ident.options import by_name, defaults, Option
+
+OPTIONS = (
+    Option('gamma', 0.5, 0.0, 2.0, '1', 'adaptation gain (the normalised update contracts '
+           'in (0, 2))', high_open=True),
+    Option('bias', 1e-6, 0.0, None, 'z^2', "regularisation of the normalisation z' z"),
+)
+"""Options of :class:`NormalisedGradient` (``docs/estimators.md`` section 5)."""
+_D = defaults(OPTIONS)
+_O = by_name(OPTIONS)
 
 
 class NormalisedGradient(Estimator):
@@ -45,13 +55,13 @@ class NormalisedGradient(Estimator):
     """
 
     method = 'ngrad'
-    _option_names = ('gamma', 'bias')
+    OPTIONS = OPTIONS
     _bounded = False
 
-    def __init__(self, structure: ArxStructure, *, gamma: float = 0.5, bias: float = 1e-6,
-                 p0=1e6, theta0=None, trace_max=None):
-        self._gamma = check_float('gamma', gamma, low=0.0, high=2.0, high_open=True)
-        self._bias = check_float('bias', bias, low=0.0)
+    def __init__(self, structure: ArxStructure, *, gamma: float = _D['gamma'],
+                 bias: float = _D['bias'], p0=1e6, theta0=None, trace_max=None):
+        self._gamma = _O['gamma'].validate(gamma)
+        self._bias = _O['bias'].validate(bias)
         super().__init__(structure, p0=p0, theta0=theta0, trace_max=trace_max)
 
     def _adapt(self, z, y):

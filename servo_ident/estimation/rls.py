@@ -12,12 +12,20 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""RLS with a constant forgetting factor (estimators.md section 2)."""
+"""RLS with a constant forgetting factor (``docs/estimators.md`` section 2)."""
 
 import math
 
-from servo_ident.estimation.base import check_float, Estimator
+from servo_ident.estimation.base import Estimator
 from servo_ident.estimation.regressor import ArxStructure
+from servo_ident.options import defaults, Option
+
+OPTIONS = (
+    Option('lam', 1.0, 0.0, 1.0, '1', 'constant forgetting factor lambda (1: no forgetting)',
+           param='lambda'),
+)
+"""Options of :class:`RLS` (``docs/estimators.md`` section 2)."""
+_D = defaults(OPTIONS)
 
 
 class RLS(Estimator):
@@ -55,11 +63,11 @@ class RLS(Estimator):
     """
 
     method = 'rls'
-    _option_names = ('lam',)
+    OPTIONS = OPTIONS
 
-    def __init__(self, structure: ArxStructure, *, lam: float = 1.0, p0=1e6, theta0=None,
-                 trace_max=None):
-        self._lam = check_float('lam', lam, low=0.0, high=1.0)
+    def __init__(self, structure: ArxStructure, *, lam: float = _D['lam'], p0=1e6,
+                 theta0=None, trace_max=None):
+        self._lam = OPTIONS[0].validate(lam)
         super().__init__(structure, p0=p0, theta0=theta0, trace_max=trace_max)
 
     def _current_lam(self) -> float:

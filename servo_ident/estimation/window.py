@@ -12,15 +12,23 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Fixed-window (finite history) least squares (estimators.md section 5)."""
+"""Fixed-window (finite history) least squares (``docs/estimators.md`` section 5)."""
 
 import math
-import numbers
 
 import numpy as np
 
 from servo_ident.estimation.base import Estimator
 from servo_ident.estimation.regressor import ArxStructure
+from servo_ident.options import defaults, Option
+
+OPTIONS = (
+    Option('window', 200, 1, None, 'samples', 'length N of the least-squares window '
+           '(at least the number of parameters)', low_open=False, kind='int',
+           param='window_length'),
+)
+"""Options of :class:`WindowLS` (``docs/estimators.md`` section 5)."""
+_D = defaults(OPTIONS)
 
 
 class WindowLS(Estimator):
@@ -49,14 +57,13 @@ class WindowLS(Estimator):
     """
 
     method = 'window'
-    _option_names = ('window',)
+    OPTIONS = OPTIONS
     _bounded = False
 
-    def __init__(self, structure: ArxStructure, *, window: int = 200, p0=1e6, theta0=None,
-                 trace_max=None):
+    def __init__(self, structure: ArxStructure, *, window: int = _D['window'], p0=1e6,
+                 theta0=None, trace_max=None):
         n = structure.n_params if isinstance(structure, ArxStructure) else 1
-        if isinstance(window, bool) or not isinstance(window, numbers.Integral):
-            raise ValueError(f'window must be an integer >= n_params ({n}), got {window!r}')
+        window = OPTIONS[0].validate(window)
         if window < n:
             raise ValueError(f'window must be >= n_params ({n}), got {window}')
         self._window = int(window)

@@ -12,11 +12,20 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The paper's RLS with a time-varying forgetting factor, WRLS (estimators.md section 3)."""
+"""WRLS: the paper's RLS with a time-varying factor (``docs/estimators.md`` section 3)."""
 
-from servo_ident.estimation.base import check_float
 from servo_ident.estimation.regressor import ArxStructure
 from servo_ident.estimation.rls import RLS
+from servo_ident.options import by_name, defaults, Option
+
+OPTIONS = (
+    Option('lam0', 0.99, 0.0, 1.0, '1',
+           'rate of lambda_t = lam0 lambda_{t-1} + 1 - lam0 towards 1', param='lambda0'),
+    Option('lam_init', 0.95, 0.0, 1.0, '1', 'initial factor lambda_0', param='lambda_init'),
+)
+"""Options of :class:`WRLS` (``docs/estimators.md`` section 3)."""
+_D = defaults(OPTIONS)
+_O = by_name(OPTIONS)
 
 
 class WRLS(RLS):
@@ -49,12 +58,12 @@ class WRLS(RLS):
     """
 
     method = 'wrls'
-    _option_names = ('lam0', 'lam_init')
+    OPTIONS = OPTIONS
 
-    def __init__(self, structure: ArxStructure, *, lam0: float = 0.99, lam_init: float = 0.95,
-                 p0=1e6, theta0=None, trace_max=None):
-        self._lam0 = check_float('lam0', lam0, low=0.0, high=1.0)
-        self._lam_init = check_float('lam_init', lam_init, low=0.0, high=1.0)
+    def __init__(self, structure: ArxStructure, *, lam0: float = _D['lam0'],
+                 lam_init: float = _D['lam_init'], p0=1e6, theta0=None, trace_max=None):
+        self._lam0 = _O['lam0'].validate(lam0)
+        self._lam_init = _O['lam_init'].validate(lam_init)
         super().__init__(structure, lam=self._lam_init, p0=p0, theta0=theta0,
                          trace_max=trace_max)
 

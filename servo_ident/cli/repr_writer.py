@@ -13,40 +13,21 @@
 # limitations under the License.
 
 """
-Compiled CSV in and out: the loader's fast path, and a ``repr`` writer for estimates files.
+Compiled ``repr`` writer for estimates files (``servo-ident identify --out``, ``paper``).
 
-:func:`servo_ident.data_io.load_csv` parses with the ``csv`` module and ``float()``, which
-gives a clear message for every bad line but takes seconds per million rows. For a file
-that is plainly numeric this module gets the same numbers much faster: one numba-compiled
-pass (:func:`scan_columns`, ``cache=True``) splits the rows, checks that every row has the
-header's number of cells and converts the two wanted columns. It accepts only what the
-careful parser certainly accepts with the same result, and gives up otherwise; the
-caller then runs the careful parser, which returns the values or raises the per-line
-error. So the fast path changes the speed, never the result or the message.
+:func:`write_rows` writes ``k,v1,..,vn`` lines with the bytes ``csv.writer`` and ``repr``
+give, about ten times faster, in one numba-compiled pass (``cache=True``).
 
-Accepted: ASCII rows ending in LF or CRLF, cells separated by commas, no quote characters,
-no NUL; in the two columns, ``[+-]digits[.digits][(e|E)[+-]digits]`` with optional spaces or
-tabs around it; trailing rows that are blank (only spaces, tabs, commas) are dropped, as the
-careful parser drops them. Anything else (quotes, other whitespace, ``nan``, an empty cell,
-a short row, a blank row in the middle, ...) makes the fast path give up.
-
-Decimal to binary, exactly. ``float()`` rounds correctly (to nearest, ties to even), so the
-conversion must too. A decimal ``w 10^q`` (``w`` the first 19 significant digits, below
-2^64) is ``w 5^q 2^q``. The table :data:`POW5` holds, for ``q`` in [-342, 308], the 128
-leading bits ``T`` of ``5^q`` rounded down (``5^q = X 2^s`` with ``T <= X < T + 1``, and
-``T = X`` exactly for 0 <= q <= 55). The 192-bit product ``P = w' T`` (``w'`` = ``w``
-shifted to 64 significant bits) lies at most ``w' < 2^64`` below the true ``w' X``, so its
-top 54 bits and the remainder decide the rounding unless the remainder is within ``2^64`` of
-a carry; a remainder of zero is a true tie only when ``T`` is exact. A possible carry means
-the value is (within 2^-64 relative) a double or a tie; when ``5^-q`` divides ``w`` it is one
-exactly and the integer quotient ``w / 5^-q`` is rounded instead, otherwise the cell is left
-to ``float()``. This is the idea of Lemire's fast number parsing (Lemire, "Number parsing at
-a gigabyte per second", Software: Practice and Experience 51, 2021, after Clinger and
-Eisel), with the full product instead of a truncated one. More than 19 digits: both ``w``
-and ``w + 1`` are converted and the value is taken when they agree. Cells the conversion
-cannot settle (ambiguous carries, subnormal or out-of-range results, exponents beyond the
-table) are returned as byte ranges and converted with ``float()`` by
-:func:`read_two_columns`.
+Reading back, exactly. To decide how many digits a value needs, the writer converts a
+candidate decimal ``w 10^q`` back to binary with correct rounding (to nearest, ties to
+even), as ``float()`` does. ``w 10^q = w 5^q 2^q``; the table :data:`POW5` holds, for ``q``
+in [-342, 308], the 128 leading bits ``T`` of ``5^q`` rounded down (``T`` is exact for
+0 <= q <= 55). The 192-bit product of ``w`` (shifted to 64 significant bits) and ``T``
+decides the rounding unless its remainder lies within ``2^64`` of a carry; then, when
+``5^-q`` divides ``w``, the integer quotient is rounded instead, otherwise the candidate is
+left undecided. This is the idea of Lemire's fast number parsing (Lemire, "Number parsing
+at a gigabyte per second", Software: Practice and Experience 51, 2021, after Clinger and
+Eisel), with the full product instead of a truncated one.
 
 Binary to decimal, as ``repr``. :func:`write_rows` writes ``k,v1,..,vn`` lines with the
 bytes ``csv.writer`` and ``repr`` give, ten times faster. ``repr`` is the shortest decimal
@@ -58,19 +39,12 @@ settles the clear cases, the exact reader above the others. What it cannot settl
 neighbours reading back) is formatted by ``repr`` itself.
 """
 
-from typing import Optional, Tuple
-
 import numpy as np
 
 from servo_ident.compiled import compiled, HAVE_NUMBA, inline, intrinsic, ir, numba, types
 
 Q_MIN, Q_MAX = -342, 308
 """Decimal exponents covered by the power-of-five table."""
-MAX_HARD = 4096
-"""Cells left to ``float()`` before the fast path gives up (by then it is not faster)."""
-
-# status codes of scan_columns
-OK, GIVE_UP, TOO_MANY_HARD, BLANK = 0, 1, 2, 3
 
 
 def _power_table():
@@ -230,244 +204,6 @@ def _to_double_bits(w, q, neg, tables):
         if not tie or (m53 & _ONE):
             m53 += _ONE
     return _pack(m53, 137 + top + 1 + shift_t[idx] + q - clz + 1075, neg)
-
-
-@inline
-def _sign(buf, i):
-    """Return ``(negative, position after)`` of an optional ``+`` or ``-`` at ``buf[i]``."""
-    c = buf[i]
-    if c == 43 or c == 45:
-        return c == 45, i + 1
-    return False, i
-
-
-@inline
-def _digits(buf, i, w, n_sig, truncated, fraction):
-    """
-    Take the digits at ``buf[i]`` into ``w`` (19 significant at most).
-
-    Return ``(i, w, n_sig, shift, truncated)``: ``shift`` is what the exponent of ``w``
-    changes by (digits taken after the point lower it, integer digits dropped raise it).
-    """
-    shift = 0
-    while True:
-        d = _U64(buf[i]) - _U64(48)
-        if d > _U64(9):
-            break
-        if n_sig < 19:
-            w = w * _TEN + d
-            n_sig += 1
-            if fraction:
-                shift -= 1
-        else:
-            if not fraction:
-                shift += 1
-            if d != _ZERO:
-                truncated = True
-        i += 1
-    return i, w, n_sig, shift, truncated
-
-
-@inline
-def _parse_decimal(buf, i):
-    """
-    Parse ``[+-]digits[.digits][(e|E)[+-]digits]`` at ``buf[i]`` (a LF follows somewhere).
-
-    Return ``(ok, i, w, q, neg, truncated)``: the position after the number, the first 19
-    significant digits ``w`` and the exponent ``q`` of ``w 10^q``, the sign, and whether a
-    nonzero digit was dropped. ``ok`` is False when there is no digit, or an exponent
-    without digits.
-    """
-    neg, i = _sign(buf, i)
-    w = _ZERO
-    n_sig = 0
-    q = 0
-    truncated = False
-    first = i
-    while buf[i] == 48:             # leading zeros are not significant
-        i += 1
-    i, w, n_sig, shift, truncated = _digits(buf, i, w, n_sig, truncated, False)
-    q += shift
-    n_digits = i - first
-    if buf[i] == 46:
-        i += 1
-        first = i
-        if n_sig == 0:
-            while buf[i] == 48:
-                i += 1
-            q -= i - first
-        i, w, n_sig, shift, truncated = _digits(buf, i, w, n_sig, truncated, True)
-        q += shift
-        n_digits += i - first
-    if n_digits == 0:
-        return False, i, w, q, neg, truncated
-    c = buf[i]
-    if c == 101 or c == 69:
-        e_neg, i = _sign(buf, i + 1)
-        first = i
-        ex = 0
-        while 48 <= buf[i] <= 57:
-            if ex < 100000:
-                ex = ex * 10 + (np.int64(buf[i]) - 48)
-            i += 1
-        if i == first:
-            return False, i, w, q, neg, truncated
-        q += -ex if e_neg else ex
-    return True, i, w, q, neg, truncated
-
-
-def _scan_columns(buf, start, stop, row0, ncols, cu, cy, limit, u_bits, y_bits, hard_pos,
-                  hard_row, hard_col, tables, counts):
-    """
-    Split the rows of ``buf[start:stop]`` and convert the cells of columns ``cu`` and ``cy``.
-
-    ``buf[stop - 1]`` must be a LF (it ends every scan loop). Rows are numbered from
-    ``row0``; the doubles' bits go to ``u_bits`` / ``y_bits``. Cells left to ``float()`` get
-    ``hard_pos`` (start, end byte), ``hard_row`` and ``hard_col`` (0: u, 1: y, 2: both),
-    numbered from ``counts[1]``. A cell of ``limit`` or more characters (the ``csv``
-    module's field size limit) gives up. ``counts`` receives ``[rows, hard cells, end]``
-    with ``end`` the start of a blank row (status ``BLANK``: the rest must be blank) or
-    ``stop``. Return ``OK``, ``BLANK``, ``GIVE_UP`` or ``TOO_MANY_HARD``.
-    """
-    i = start
-    row = row0
-    n_hard = counts[1]
-    status = OK
-    while i < stop:
-        j = i                   # a blank row (spaces, tabs, commas only) ends the data
-        while buf[j] == 32 or buf[j] == 9 or buf[j] == 44:
-            j += 1
-        if buf[j] == 10 or buf[j] == 13:
-            status = BLANK
-            break
-        field = 0
-        while True:
-            field_start = i
-            if field == cu or field == cy:
-                while buf[i] == 32 or buf[i] == 9:
-                    i += 1
-                cell_start = i
-                ok, i, w, q, neg, truncated = _parse_decimal(buf, i)
-                if not ok:
-                    return GIVE_UP
-                cell_end = i
-                while buf[i] == 32 or buf[i] == 9:
-                    i += 1
-                c = buf[i]
-                if not (c == 44 or c == 10 or c == 13):
-                    return GIVE_UP
-                bits = _ZERO
-                if w == _ZERO:
-                    bits = _SIGN if neg else _ZERO
-                else:
-                    ok, bits = _to_double_bits(w, q, neg, tables)
-                    if ok and truncated:
-                        ok2, bits2 = _to_double_bits(w + _ONE, q, neg, tables)
-                        ok = ok2 and bits2 == bits
-                if ok:
-                    if field == cu:
-                        u_bits[row] = bits
-                    if field == cy:
-                        y_bits[row] = bits
-                else:
-                    if n_hard == hard_row.size:
-                        return TOO_MANY_HARD
-                    hard_pos[n_hard, 0] = cell_start
-                    hard_pos[n_hard, 1] = cell_end
-                    hard_row[n_hard] = row
-                    hard_col[n_hard] = 2 if cu == cy else (0 if field == cu else 1)
-                    n_hard += 1
-            else:
-                while True:
-                    c = buf[i]
-                    if c == 44 or c == 10 or c == 13:
-                        break
-                    if c == 34 or c == 0 or c >= 128:
-                        return GIVE_UP
-                    i += 1
-            if i - field_start >= limit:
-                return GIVE_UP
-            field += 1
-            c = buf[i]
-            i += 1
-            if c == 44:
-                continue
-            if c == 13:
-                if buf[i] != 10:
-                    return GIVE_UP
-                i += 1
-            break
-        if field != ncols:
-            return GIVE_UP
-        row += 1
-    counts[0] = row
-    counts[1] = n_hard
-    counts[2] = i
-    return status
-
-
-scan_columns = compiled(_scan_columns)
-"""The compiled :func:`_scan_columns` (the plain function without numba)."""
-
-_BLANKS = b' \t\r\n,'
-
-
-def read_two_columns(raw: bytes, start: int, ncols: int, cu: int, cy: int,
-                     limit: int = 131072) -> Optional[Tuple[np.ndarray, np.ndarray]]:
-    """
-    Return the columns ``cu`` and ``cy`` of the data rows ``raw[start:]``, or None.
-
-    None means: not a plain numeric file, or a value that is not finite; the careful
-    parser must decide (and report). ``ncols`` is the header's number of cells, ``limit``
-    the ``csv`` module's field size limit.
-    """
-    if not HAVE_NUMBA:
-        return None
-    # The scanner needs a LF at the end of its range: scan up to the last LF in place,
-    # then a copy of the unterminated last line with a LF appended.
-    last = raw.rfind(b'\n', start) + 1
-    pieces = [(np.frombuffer(raw, dtype=np.uint8), start, max(last, start), 0)]
-    if last < len(raw) and raw[max(last, start):].strip(_BLANKS):
-        tail = max(last, start)
-        pieces.append((np.frombuffer(raw[tail:] + b'\n', dtype=np.uint8), 0,
-                       len(raw) - tail + 1, tail))
-    # rows are at least ncols - 1 commas, a digit per wanted cell and a LF long: untouched
-    # capacity costs address space only
-    cap = (len(raw) - start) // (ncols + (1 if cu == cy else 2)) + 1
-    u = np.empty(cap)
-    y = np.empty(cap)
-    hard_pos = np.zeros((MAX_HARD, 2), dtype=np.int64)
-    hard_row = np.zeros(MAX_HARD, dtype=np.int64)
-    hard_col = np.zeros(MAX_HARD, dtype=np.int64)
-    counts = np.zeros(3, dtype=np.int64)
-    tables = POW5 + (SMALL_POW5,)
-    hard_text = []
-    for buf, begin, stop, offset in pieces:
-        if begin >= stop:
-            continue
-        done_hard = int(counts[1])
-        status = scan_columns(buf, begin, stop, counts[0], ncols, cu, cy, limit,
-                              u.view(np.uint64), y.view(np.uint64), hard_pos, hard_row,
-                              hard_col, tables, counts)
-        if status in (GIVE_UP, TOO_MANY_HARD):
-            return None
-        hard_text += [raw[offset + a:offset + b] for a, b in hard_pos[done_hard:counts[1]]]
-        if status == BLANK:
-            if raw[offset + int(counts[2]):].strip(_BLANKS):
-                return None         # a blank row in the middle: the careful parser reports
-            break
-    rows = int(counts[0])
-    for k, text in enumerate(hard_text):
-        value = float(text.decode('ascii'))
-        if hard_col[k] != 1:
-            u[hard_row[k]] = value
-        if hard_col[k] != 0:
-            y[hard_row[k]] = value
-    u = u[:rows]
-    y = y[:rows]
-    if rows == 0 or not (np.isfinite(u).all() and np.isfinite(y).all()):
-        return None
-    return u, y
 
 
 # ---------------------------------------------------------------------------- writing
