@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-numba for the offline kernels (``estimation.kernels``, ``fast_csv``): import, decorators.
+numba for the offline kernels (``estimation.kernels``, ``cli.repr_writer``): import, decorators.
 
 Without numba the names are None and :data:`HAVE_NUMBA` is False; the kernels' callers then
 take their reference paths.

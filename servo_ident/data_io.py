@@ -27,9 +27,9 @@ Sample index convention: sample ``i`` of a record is its ``i``-th sample in the 
 ``i``-th data row of the CSV file counted from 0, or the ``i``-th (u, y) pair of the bag), so the
 index is the position in the arrays. Every bad input raises ``ValueError`` with a one-line reason.
 
-Large CSV files first go through the compiled fast path of :mod:`servo_ident.fast_csv`, which
-returns the same numbers for a plainly numeric file and gives up on anything else; the careful
-parser then decides, so results and messages do not depend on the path.
+Large CSV files are first read with ``pyarrow.csv``, which returns the same numbers for a plainly
+numeric file and refuses anything else; the careful parser then decides, so results and
+messages do not depend on the path.
 """
 
 import csv
@@ -53,8 +53,8 @@ GAP_FACTOR = 1.5
 """A stamp step larger than this multiple of the median step starts a new segment."""
 
 FAST_CSV_MIN_BYTES = 1 << 20
-"""CSV files at least this large try the compiled fast path first (smaller ones do not pay
-for loading it)."""
+"""CSV files at least this large are read with pyarrow first (smaller ones do not pay for
+importing it)."""
 
 _FIELD_PART = re.compile(r'^([A-Za-z_][A-Za-z0-9_]*)(?:\[(-?\d+)\])?$')
 
@@ -153,10 +153,10 @@ def load_csv(path: str | Path, u: str, y: str, fast: Optional[bool] = None) -> S
     (NaN rows are refused rather than silently skipped, so sample indices stay those of the
     file). Other columns are not parsed.
 
-    ``fast`` chooses whether the compiled fast path (:mod:`servo_ident.fast_csv`) is tried
-    first: None (default) for files of at least :data:`FAST_CSV_MIN_BYTES`, True always,
-    False never. It returns the same values; whenever it is not sure it leaves the file to
-    the careful parser here, which also produces every error message.
+    ``fast`` chooses whether ``pyarrow.csv`` is tried first: None (default) for files of at
+    least :data:`FAST_CSV_MIN_BYTES`, True always, False never. It returns the same values;
+    whenever it refuses the file or finds a non-finite value it leaves the file to the
+    careful parser here (``csv`` and ``float()``), which produces every error message.
     """
     p = Path(path)
     if not p.exists():
@@ -164,7 +164,7 @@ def load_csv(path: str | Path, u: str, y: str, fast: Optional[bool] = None) -> S
     if not p.is_file():
         raise ValueError(f'{str(p)!r} is not a file')
     if fast or (fast is None and p.stat().st_size >= FAST_CSV_MIN_BYTES):
-        record = _load_csv_fast(p, u, y)
+        record = _load_csv_arrow(p, u, y)
         if record is not None:
             return record
     try:
@@ -204,35 +204,58 @@ def load_csv(path: str | Path, u: str, y: str, fast: Optional[bool] = None) -> S
     return SampleRecord(u=values[0], y=values[1], source=str(p), u_name=u, y_name=y)
 
 
-def _load_csv_fast(p: Path, u: str, y: str) -> Optional[SampleRecord]:
-    """Return the record read by the compiled fast path, or None to use the careful parser."""
+def _load_csv_arrow(p: Path, u: str, y: str) -> Optional[SampleRecord]:
+    """
+    Return the record read by ``pyarrow.csv``, or None to leave the file to the careful parser.
+
+    The header is read here (as the careful parser reads it) and the two columns are
+    converted by Arrow as float64 with no null spellings, one row per line and no quoted
+    newlines; anything Arrow refuses (a short row, an empty or non-numeric cell, a blank
+    line, surrounding spaces, invalid UTF-8, ...) and any non-finite value returns None, so
+    the careful parser gives the result or the per-line message. Arrow converts decimals
+    with correct rounding, the same doubles as ``float()``.
+    """
+    try:
+        from pyarrow import ArrowException, BufferReader, csv as pa_csv, float64
+    except ImportError:
+        return None
     try:
         raw = p.read_bytes()
-    except OSError:
+        with p.open(newline='', encoding='utf-8-sig') as stream:
+            first = next(csv.reader(stream), None)
+    except (OSError, UnicodeDecodeError, csv.Error):
         return None
-    start = 3 if raw.startswith(b'\xef\xbb\xbf') else 0
-    end = raw.find(b'\n', start)
-    if end < 0:
+    if not first:
         return None
-    head = raw[start:end]
-    if head.endswith(b'\r'):
-        head = head[:-1]
-    if any(c in head for c in (b'"', b'\r', b'\0')):
+    header = [cell.strip() for cell in first]
+    if any(header.count(name) != 1 for name in (u, y)) or len(set(first)) != len(first):
         return None
+    # the csv module refuses a cell above its field size limit: so does this path
+    breaks = np.flatnonzero(np.frombuffer(raw, dtype=np.uint8) == 10)
+    longest = np.diff(breaks, prepend=-1, append=len(raw)).max()
+    if longest >= csv.field_size_limit():
+        return None
+    names = list(dict.fromkeys((first[header.index(u)], first[header.index(y)])))
     try:
-        cells = head.decode('utf-8').split(',')
-    except UnicodeDecodeError:
+        table = pa_csv.read_csv(
+            BufferReader(raw),
+            read_options=pa_csv.ReadOptions(use_threads=True, block_size=1 << 24),
+            parse_options=pa_csv.ParseOptions(newlines_in_values=False,
+                                              ignore_empty_lines=False),
+            convert_options=pa_csv.ConvertOptions(
+                include_columns=names, column_types={name: float64() for name in names},
+                null_values=[], strings_can_be_null=False, quoted_strings_can_be_null=False))
+    except (ArrowException, OSError, ValueError):
         return None
-    header = [cell.strip() for cell in cells]
-    limit = csv.field_size_limit()
-    if any(header.count(name) != 1 for name in (u, y)) or max(map(len, cells)) >= limit:
+    if table.num_rows == 0:
         return None
-    from servo_ident import fast_csv
-    values = fast_csv.read_two_columns(raw, end + 1, len(header), header.index(u),
-                                       header.index(y), limit)
-    if values is None:
+    values = [table.column(name).to_numpy() for name in names]
+    if len(values) == 1:
+        values *= 2
+    if not all(np.isfinite(v).all() for v in values):
         return None
-    return SampleRecord(u=values[0], y=values[1], source=str(p), u_name=u, y_name=y)
+    return SampleRecord(u=np.ascontiguousarray(values[0]), y=np.ascontiguousarray(values[1]),
+                        source=str(p), u_name=u, y_name=y)
 
 
 def _number(cell: str, where: str) -> float:

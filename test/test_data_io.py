@@ -12,8 +12,11 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Loading CSV files and rosbag2 recordings (issue 2, deliverable 5 inputs)."""
+"""Loading CSV files (careful parser and the pyarrow path) and rosbag2 recordings."""
 
+import csv
+from decimal import Decimal, getcontext
+import os
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +24,11 @@ import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
 
-from servo_ident.data_io import extract_field, load_bag, load_csv, load_samples
+from servo_ident.data_io import _load_csv_arrow, extract_field, load_bag, load_csv, load_samples
 
-DATA = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'hydraulic_actuator.csv'
+# the shared data set beside the repository; SERVO_IDENT_SHARED_DATA overrides the directory
+DATA = Path(os.environ.get('SERVO_IDENT_SHARED_DATA') or
+            Path(__file__).resolve().parents[2] / 'shared' / 'data') / 'hydraulic_actuator.csv'
 U_TOPIC = '/servo/applied_command'
 Y_TOPIC = '/servo/joint_states'
 STORAGES = {'sqlite3': StoragePlugin.SQLITE3, 'mcap': StoragePlugin.MCAP}
@@ -250,3 +255,139 @@ def test_extract_field_walks_nested_attributes():
     assert extract_field(Outer(), 'pose.values[-1]') == 5.5
     with pytest.raises(ValueError, match='is not an array'):
         extract_field(Outer(), 'pose.x[0]')
+
+
+# ---------------------------------------------------------------------------- CSV, pyarrow path
+# Oracles: Python's float() (correctly rounded) for every number, bit for bit, and
+# load_csv(..., fast=False), the careful csv/float() parser, for every file, good or bad.
+
+def _arrow_columns(strings, tmp_path):
+    """Return pyarrow's two columns of ``s,s`` rows (None: refused), via a file."""
+    p = tmp_path / 'numbers.csv'
+    p.write_text('a,b\n' + ''.join(f'{s},{s}\n' for s in strings), newline='')
+    rec = _load_csv_arrow(p, 'a', 'b')
+    return None if rec is None else (rec.u, rec.y)
+
+
+def _assert_exact(strings, tmp_path):
+    columns = _arrow_columns(strings, tmp_path)
+    assert columns is not None, 'pyarrow refused plainly numeric cells'
+    expected = np.array([float(s) for s in strings])
+    for column in columns:
+        bad = np.flatnonzero(column.view(np.uint64) != expected.view(np.uint64))
+        assert bad.size == 0, [strings[i] for i in bad[:5]]
+
+
+def _random_doubles(n, seed):
+    rng = np.random.default_rng(seed)
+    bits = rng.integers(0, 2 ** 63 - 1, n, dtype=np.int64).view(np.float64)
+    bits = bits[np.isfinite(bits) & (np.abs(bits) > 2.3e-308)]
+    scaled = rng.standard_normal(n) * 10.0 ** rng.integers(-30, 31, n)
+    signs = np.where(rng.random(bits.size) < 0.5, -1.0, 1.0)
+    return (bits * signs).tolist(), scaled.tolist()
+
+
+@pytest.mark.parametrize('fmt', [repr, '%.17g', '%.17e', '%.6g', '%.12f', '%.25e', '%.3e'])
+def test_arrow_numbers_round_exactly_as_float(fmt, tmp_path):
+    everywhere, typical = _random_doubles(20000, seed=len(str(fmt)))
+    render = fmt if callable(fmt) else (lambda v: fmt % v)
+    _assert_exact([render(v) for v in everywhere + typical], tmp_path)
+
+
+def test_arrow_ties_midpoints_and_17_digit_neighbours(tmp_path):
+    getcontext().prec = 800
+    rng = np.random.default_rng(3)
+    strings = []
+    for v in (rng.standard_normal(300) * 10.0 ** rng.integers(-20, 21, 300)).tolist():
+        mid = (Decimal(v) + Decimal(float(np.nextafter(v, np.inf)))) / 2
+        strings += [format(mid, 'e')] + [format(mid, f'.{d}e') for d in (15, 16, 17, 18, 20)]
+    strings += [str(2 ** 53 + k) for k in range(-8, 9)]          # integer ties
+    strings += ['4503599627370496.5', '4503599627370497.5', '9007199254740993.0']
+    strings += ['0', '-0', '0.000', '-0.0e12', '1E5', '1e+05', '00012.500',
+                '123456789012345678901234567890', '1.00000000000000000000000001',
+                '2.2250738585072014e-308', '4.9e-324', '2.2250738585072011e-308', '1e-320',
+                '1.7976931348623157e308']
+    _assert_exact(strings, tmp_path)
+
+
+def test_seventeen_digit_file_from_the_csv_module_is_read_by_arrow_exactly(tmp_path):
+    rng = np.random.default_rng(5)
+    u, y = rng.standard_normal(5000), rng.standard_normal(5000) * 1e-3
+    p = tmp_path / 'd.csv'
+    with p.open('w', newline='') as stream:
+        writer = csv.writer(stream)
+        writer.writerow(['k', 'u', 'y'])
+        writer.writerows((k, f'{a:.17g}', f'{b:.17g}') for k, (a, b) in enumerate(zip(u, y)))
+    rec = _load_csv_arrow(p, 'u', 'y')
+    assert rec is not None
+    expected = load_csv(p, 'u', 'y', fast=False)
+    assert rec.u.tobytes() == expected.u.tobytes() and rec.y.tobytes() == expected.y.tobytes()
+    assert np.array_equal(rec.u, u) and np.array_equal(rec.y, y)      # 17 digits round-trip
+
+
+GOOD_FILES = [      # (text, read by pyarrow without falling back)
+    ('k,u,y\n0,1,2\n1,3.5,-4e-3\n', True),
+    ('u,y\n1,2\n3,4', True),                             # no final LF
+    ('k,u,y\r\n0,1,2\r\n1,2.5e-1,3\r\n', True),          # CRLF
+    ('a,u,b,y,c\nx,"1",q,"2",z\n', True),                # quoted numbers
+    ('\ufeffk , u ,y\r\n0, 1.5 ,-2\r\n1,2.5e-1,3\r\n\r\n', None),
+    ('u,y\n1,2\n3,4\n,\n  , \n\n', False),               # trailing blank rows are dropped
+    ('u,y\n' + '1e-320,2\n' * 100, True),                # subnormals
+    ('a,u,y\n\u00e9,1,2\n', True),                       # a non-ASCII cell
+    ('u,y\n1_0,2\n', False),                             # float() accepts 1_0
+    ('u,y\n1,2\r3,4\n', None),                           # a lone CR is a line break
+    ('u,y\n1,"2\n"\n', False),                           # a quoted newline
+    ('u,y\n 7 ,\t-3.25\t\n', None),                      # spaces around the number
+]
+
+
+@pytest.mark.parametrize('text, taken', GOOD_FILES)
+def test_files_read_as_the_careful_parser_reads_them(tmp_path, text, taken):
+    p = tmp_path / 'd.csv'
+    p.write_text(text, encoding='utf-8', newline='')
+    careful = load_csv(p, 'u', 'y', fast=False)
+    fast = load_csv(p, 'u', 'y', fast=True)
+    assert careful.u.tobytes() == fast.u.tobytes() and careful.y.tobytes() == fast.y.tobytes()
+    assert (careful.source, careful.u_name, careful.segments) == \
+        (fast.source, fast.u_name, fast.segments)
+    if taken is not None:           # None: either way is right, only the values matter
+        assert (_load_csv_arrow(p, 'u', 'y') is not None) == taken
+
+
+BAD_FILES = [
+    '', 'k,u,y\n', 'k,u,y\n\n\n', 'k,u,p\n0,1,2\n', 'k,u,y,u\n0,1,2,3\n',
+    'k,u,y\n0,1,2\n1,2\n', 'k,u,y\n0,1,2\n1,2,3,4\n', 'k,u,y\n0,1,2\n1,abc,2\n',
+    'k,u,y\n0,1,\n', 'k,u,y\n0,1,2\n1,nan,2\n', 'k,u,y\n0,1,inf\n', 'k,u,y\n0,1e400,1\n',
+    'k,u,y\n0,1,2\n1,NaN,2\n', 'k,u,y\n0,1,-Infinity\n', 'k,u,y\n0,"nan",1\n',
+    'k,u,y\n0,1,2\n\n1,2,3\n', 'k,u,y\n0,1,2e\n', 'k,u,y\n0,--1,2\n', 'k,u,y\n0,1 2,3\n',
+    'k,u,y\n0,.,1\n', 'u,y\n"1,2\n', 'k,u,y\n' + 'x' * 140000 + ',1,2\n',
+]
+
+
+@pytest.mark.parametrize('text', BAD_FILES)
+def test_bad_files_get_the_careful_parsers_message(tmp_path, text):
+    p = tmp_path / 'd.csv'
+    p.write_text(text, encoding='utf-8', newline='')
+    with pytest.raises(ValueError) as careful:
+        load_csv(p, 'u', 'y', fast=False)
+    with pytest.raises(ValueError) as fast:
+        load_csv(p, 'u', 'y', fast=True)
+    assert str(fast.value) == str(careful.value)
+    assert 'line' in str(careful.value) or 'column' in str(careful.value) \
+        or 'empty' in str(careful.value) or 'CSV' in str(careful.value) \
+        or 'no data' in str(careful.value)
+
+
+def test_nan_row_is_reported_with_its_line_not_skipped(tmp_path):
+    p = _write(tmp_path, 'k,u,y\n0,1,2\n1,2,3\n2,nan,4\n')
+    with pytest.raises(ValueError, match=r"line 4, column 'u': non-finite value 'nan'"):
+        load_csv(p, 'u', 'y', fast=True)
+
+
+def test_same_column_twice_and_other_columns_unparsed(tmp_path):
+    p = tmp_path / 'd.csv'
+    p.write_text('t,u,note\n0.001,1.25,ok\n0.002,-3,  anything goes ; here\n')
+    rec = load_csv(p, 'u', 'u', fast=True)
+    np.testing.assert_array_equal(rec.u, [1.25, -3.0])
+    np.testing.assert_array_equal(rec.y, rec.u)
+    assert _load_csv_arrow(p, 'u', 'note') is None      # a text column: refused

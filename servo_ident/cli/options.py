@@ -220,9 +220,10 @@ def add_settle_arg(g) -> None:
 def add_engine_arg(g) -> None:
     """Add --engine (reference Python or the compiled loops; same results)."""
     g.add_argument('--engine', choices=ENGINES,
-                   help='python: the reference implementation throughout; compiled: the '
-                        'numba loop, CSV reader and writer (same results, 50-100x faster); auto: '
-                        'compiled for long records (default: $SERVO_IDENT_ENGINE or auto)')
+                   help='python: the reference implementation throughout (csv module, '
+                        'Python loop); compiled: the pyarrow CSV reader, the numba loop and '
+                        'writer (same results, 50-100x faster); auto: compiled for long '
+                        'records (default: $SERVO_IDENT_ENGINE or auto)')
 
 
 def structure_of(args) -> ArxStructure:
