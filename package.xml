@@ -11,19 +11,27 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <!-- rosdep keys checked against ros/rosdistro rosdep/python.yaml (base.yaml has none of
+       these). python3-numba pulls in llvmlite. pyarrow has no rosdep key: it is installed
+       by pip from setup.py's install_requires (README "Dependencies"). -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-numba</exec_depend>
-  <exec_depend>python3-control-pip</exec_depend>
-  <exec_depend>python3-rosbags</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python-control-pip</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
 
   <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>

@@ -28,20 +28,29 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
     python_requires='>=3.10',
-    # rclpy and the message packages come from the ROS install (colcon) or from the
-    # Jazzy wheels named in requirements-ros.txt (pip); they are not pinned here.
+    # rclpy, the message packages and launch_ros come from the ROS install (colcon) or
+    # from the Jazzy wheels named in requirements-ros.txt (pip); they are not pinned here.
+    # Every entry is imported by the product (test/test_imports.py checks both ways);
+    # package.xml names the rosdep keys, README "Dependencies" the pip-only ones.
     install_requires=[
-        'setuptools',
         'numpy>=1.24',
         'scipy>=1.10',
+        # stability margins, step and Bode responses (control/analysis.py)
         'control>=0.10',
         'matplotlib>=3.7',
         'rosbags>=0.10',
         'tqdm>=4.60',
-        # compiled plant kernel (plant/jit.py); without it the stand runs ~2x real time
+        # compiled kernels (plant/jit.py, estimation/kernels.py, cli/repr_writer.py); the
+        # intrinsics are written with llvmlite's IR builder, which numba itself requires
         'numba>=0.59',
+        'llvmlite>=0.42',
+        # CSV reader of data_io (correctly rounded, ~5 M rows/s)
+        'pyarrow>=14',
+        # parameter files of the demo
+        'PyYAML>=6',
     ],
     zip_safe=True,
     maintainer='servo_ident developers',

@@ -29,9 +29,9 @@ import math
 import numbers
 from typing import Any, Optional, Tuple
 
-KINDS = ('real', 'int', 'choice', 'real_or_vector')
-"""Value kinds: a finite real, an integer, one of ``choices``, or a real / per-parameter
-list of reals (each element in the range)."""
+KINDS = ('real', 'int', 'choice', 'real_or_vector', 'text')
+"""Value kinds: a finite real, an integer, one of ``choices``, a real / per-parameter list
+of reals (each element in the range), or free text (a path, a name)."""
 
 
 @dataclass(frozen=True)
@@ -66,7 +66,7 @@ class Option:
             raise ValueError(f'option {self.name}: choices go with kind "choice" only')
         if self.kind == 'choice' and self.default not in self.choices:
             raise ValueError(f'option {self.name}: default {self.default!r} is not a choice')
-        if (self.kind != 'choice' and self.default is not None
+        if (self.kind not in ('choice', 'text') and self.default is not None
                 and self.check(self.default) is not None):
             raise ValueError(f'option {self.name}: default {self.default!r} is out of range '
                              f'{self.interval}')
@@ -86,6 +86,8 @@ class Option:
         """Return the admissible range as text, e.g. ``(0, 1]`` or ``one of 'a', 'b'``."""
         if self.kind == 'choice':
             return 'one of ' + ', '.join(map(repr, self.choices))
+        if self.kind == 'text':
+            return 'any text'
         lo = '(' if self.low_open else '['
         hi = ')' if self.high_open else ']'
         low = '-inf' if self.low is None else f'{self.low:g}'
@@ -108,6 +110,10 @@ class Option:
             if value not in self.choices:
                 return f'{self.name} must be {self.interval}, got {value!r}'
             return None
+        if self.kind == 'text':
+            return None if isinstance(value, str) else \
+                f'{self.name} must be a string, got {value!r}'
+
         if self.kind == 'real_or_vector' and not _is_real(value):
             try:
                 values = list(value)
@@ -140,7 +146,7 @@ class Option:
         reason = self.check(value)
         if reason is not None:
             raise ValueError(reason)
-        if self.kind == 'choice':
+        if self.kind in ('choice', 'text'):
             return value
         if self.kind == 'int':
             return int(value)

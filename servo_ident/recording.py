@@ -44,18 +44,31 @@ import struct
 import threading
 from typing import Any, Callable, Dict, Optional
 
-from servo_ident.nodes.common import ParamSpec
+from servo_ident.options import Option
 
 STORAGES = ('sqlite3', 'mcap')
 
 _STAMP = struct.Struct('<iI')
 
 
-def record_spec(what: str) -> ParamSpec:
-    """Return the ``record`` parameter spec of a node that records ``what``."""
-    return ParamSpec('record', '', f'rosbag2 directory to record {what} into (sqlite3, via '
-                     'rosbags; must not exist yet; nodes of one process given the same path '
-                     'share one bag); empty = off.', read_only=True)
+def record_option(what: str) -> Option:
+    """Return the ``record`` option (ROS-free) of a node that records ``what``."""
+    return Option('record', '', None, None, 'path',
+                  f'rosbag2 directory to record {what} into (sqlite3, via rosbags; must not '
+                  'exist yet; nodes of one process given the same path share one bag); '
+                  'empty = off.', kind='text')
+
+
+def record_spec(what: str):
+    """
+    Return the read-only ``record`` ParamSpec of a node that records ``what``.
+
+    Kept for the nodes until they build the spec themselves from :func:`record_option`;
+    the import is local so that this module does not depend on the ROS node layer.
+    """
+    from servo_ident.nodes.common import ParamSpec
+    opt = record_option(what)
+    return ParamSpec(opt.name, opt.default, opt.doc, read_only=True)
 
 
 def msgtype_of(msg_class: Any) -> str:

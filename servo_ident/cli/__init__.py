@@ -48,8 +48,14 @@ from servo_ident.cli.records import run_record
 __all__ = ['build_parser', 'CliError', 'main', 'PROG', 'run_record', 'write_estimates']
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Return the argument parser of ``servo-ident``."""
+def build_parser(verb: Optional[str] = None) -> argparse.ArgumentParser:
+    """
+    Return the argument parser of ``servo-ident``.
+
+    ``verb`` None builds every verb in full. Otherwise only that verb gets its options
+    (and imports what they need); the others are listed with their help only, which is all
+    that parsing a command line of ``verb`` (or a bare ``--help``) reads from them.
+    """
     parser = Parser(
         prog=PROG,
         description="Offline ARX identification of a hydraulic servo drive (RLS, the paper's "
@@ -59,16 +65,25 @@ def build_parser() -> argparse.ArgumentParser:
     verbs = parser.add_subparsers(dest='verb', metavar='VERB', parser_class=Parser)
     verbs.required = True
 
-    for verb in (identify, orders, paper, demo, watch):
-        verb.add_parser(verbs)
+    identify.add_parser(verbs)
+    orders.add_parser(verbs)
+    paper.add_parser(verbs)
+    demo.add_parser(verbs, full=verb in (None, 'demo'))
+    watch.add_parser(verbs)
     return parser
+
+
+def _verb_of(argv: Sequence[str]) -> str:
+    """Return the verb of a command line (its first word that is not an option), or ''."""
+    return next((word for word in argv if not word.startswith('-')), '')
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run the ``servo-ident`` command line; return the exit status."""
-    parser = build_parser()
+    words = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_verb_of(words))
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args(words)
         return args.func(args)
     except CliError as err:
         print(f'{PROG}: error: {err}', file=sys.stderr)

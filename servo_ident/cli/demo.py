@@ -13,17 +13,22 @@
 # limitations under the License.
 
 
-"""``servo-ident demo``: a thin delegate to :mod:`servo_ident.demo`."""
+"""
+``servo-ident demo``: a thin delegate to :mod:`servo_ident.demo`.
 
-from servo_ident import demo
+:mod:`servo_ident.demo` pulls in the plant, the controllers and the node cores (most of a
+second), so it is imported only when the demo verb itself is parsed (``full``).
+"""
 
 
-def add_parser(verbs) -> None:
-    """Add the verb to the sub-parsers ``verbs``."""
+def add_parser(verbs, full: bool = True) -> None:
+    """Add the verb to the sub-parsers ``verbs`` (without its options unless ``full``)."""
     p = verbs.add_parser(
         'demo', help='closed-loop demo: plant + identifier + MIAC, then a fixed PID',
         description='Run the simulated stand, the identifier and the MIAC in lockstep with a '
                     'plant change half-way, then the same scenario with a fixed PID designed '
                     'once from the nominal model; write figures and summary.json.')
-    demo.add_arguments(p)
-    p.set_defaults(func=demo.run_cli)
+    if full:
+        from servo_ident import demo
+        demo.add_arguments(p)
+        p.set_defaults(func=demo.run_cli)
