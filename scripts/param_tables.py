@@ -13,11 +13,14 @@
 # limitations under the License.
 
 """
-Write (or check) the README's parameter tables from the nodes' declared parameter specs.
+Write (or check) the README's parameter tables from the declared specs and options.
 
-The specs that the nodes declare (``SPECS`` in each node module) are the single source: this
-script renders them as Markdown between ``<!-- params:NODE -->`` and ``<!-- /params:NODE -->``
-markers in README.md. ``--check`` exits 1 when the README is out of date (the tests run it).
+The specs that the nodes declare (``SPECS`` in each node module) and the estimator options
+that each method module declares (``OPTIONS``, ``servo_ident.options``) are the single
+sources: this script renders them as Markdown between ``<!-- params:NODE -->`` and
+``<!-- /params:NODE -->`` markers, and between ``<!-- options:estimators -->`` and
+``<!-- /options:estimators -->``, in README.md. ``--check`` exits 1 when the README is out
+of date (the tests run it).
 
 Usage: ``python scripts/param_tables.py [--check]``
 """
@@ -66,8 +69,37 @@ def table(specs) -> str:
     return '\n'.join(rows)
 
 
+def _option_default(opt) -> str:
+    if opt.default is None:
+        return 'none'
+    return _cell(opt.default)
+
+
+def options_table() -> str:
+    """Return the Markdown table of the estimator options (``docs/estimators.md``)."""
+    from servo_ident.estimation import estimator_options
+    from servo_ident.estimation.base import COMMON_OPTIONS
+    from servo_ident.estimation.methods import option_owners
+    common = {o.name for o in COMMON_OPTIONS}
+    rows = ['| option | methods | CLI flag | ROS parameter | default | range | unit | '
+            'description |', '|---|---|---|---|---|---|---|---|']
+    for o in estimator_options():
+        owners = 'all' if o.name in common else ', '.join(option_owners(o.name))
+        rng = ' \\| '.join(o.choices) if o.choices else o.interval
+        unit = '' if o.unit in ('', '1') else o.unit
+        text = ' '.join(o.doc.split()).replace('|', '\\|')
+        rows.append(f'| `{o.name}` | {owners} | `{o.cli_flag}` | `{o.param_name}` | '
+                    f'{_option_default(o)} | {rng} | {unit} | {text} |')
+    return '\n'.join(rows)
+
+
 def render(readme: str) -> str:
-    """Return ``readme`` with every node's table block regenerated."""
+    """Return ``readme`` with every node's table block and the options table regenerated."""
+    pattern = re.compile(r'(<!-- options:estimators -->\n).*?(<!-- /options:estimators -->)',
+                         re.S)
+    if not pattern.search(readme):
+        raise SystemExit('param_tables: README.md has no <!-- options:estimators --> block')
+    readme = pattern.sub(lambda m: m.group(1) + options_table() + '\n' + m.group(2), readme)
     for node in NODES:
         specs = importlib.import_module(f'servo_ident.nodes.{node}').SPECS
         pattern = re.compile(rf'(<!-- params:{node} -->\n).*?(<!-- /params:{node} -->)', re.S)
