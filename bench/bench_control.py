@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Per-cycle cost of the MIAC's control path: retune + guard + PID step (tuning.md, cost).
+Per-cycle cost of the MIAC's control path: retune + guard + PID step (docs/tuning.md, cost).
 
 Each cycle gets a fresh ``theta`` (the cylinder's ARX(3) at 1 ms, perturbed by 1e-4
 relative noise as an on-line estimate is), runs :meth:`Supervisor.step` (model checks, the
@@ -54,7 +54,7 @@ def model_of(G, Ts):
 
 
 def cylinder():
-    """Return the ARX(3) of the integrator + 59 Hz resonance (plant.md) at 1 ms."""
+    """Return the ARX(3) of the integrator + 59 Hz resonance (docs/plant.md) at 1 ms."""
     w = 2 * math.pi * 59.0
     return model_of(control.tf([0.4 * w * w], [1.0, 0.1 * w, w * w, 0.0]), T0)
 

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Throughput and per-update latency of the identifier node (issue 4 item 7).
+Throughput and per-update latency of the identifier node (``docs/design.md``).
 
 Run: ``.venv/bin/python bench/bench_identifier.py [--samples N] [--method awrls] [--order 3]
 [--orders 1,2,3,4] [--no-process]``.

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Per-cycle cost of the MIAC's control path and the closed-loop lockstep rate (issue 5).
+Per-cycle cost of the MIAC's control path and the closed-loop lockstep rate (docs/tuning.md).
 
 Run: ``.venv/bin/python bench/bench_miac.py [--seconds 3] [--processes]``.
 

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Offline identification speed end to end (issue 6, deliverable 5).
+Offline identification speed end to end (``servo-ident identify``, CSV and rosbag2).
 
 Run: ``.venv/bin/python bench/bench_offline.py [--repeats R] [--sizes 1e6,3.6e6]``.
 

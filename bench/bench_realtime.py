@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Real-time loop benchmark (issue 6 item 1): the plant in ``realtime`` mode closed by the MIAC.
+Real-time loop benchmark (``docs/design.md``): the plant in ``realtime`` mode closed by the MIAC.
 
 Run: ``.venv/bin/python bench/bench_realtime.py [--seconds 60] [--rates 1000,500,250]
 [--layouts processes,composed,one,echo,echo_one] [--costs S] [--profile S] [--figure PNG]``.

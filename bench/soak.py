@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Soak run (issue 6): plant + identifier + MIAC in lockstep for 10^6 samples with plant jumps.
+Soak run: plant + identifier + MIAC in lockstep for 10^6 samples with plant jumps.
 
 Run: ``.venv/bin/python bench/soak.py [--samples 1000000] [--every 20000] [--json out]``.
 
@@ -43,7 +43,7 @@ from servo_ident.nodes.identifier import Identifier
 from servo_ident.nodes.miac import Miac
 from servo_ident.nodes.plant import Plant
 
-#: Plant jumps, cycled: (mass [kg], supply pressure [Pa]), inside plant.md's ranges.
+#: Plant jumps, cycled: (mass [kg], supply pressure [Pa]), inside docs/plant.md's ranges.
 JUMPS = ((300.0, 4e6), (100.0, 1e7), (300.0, 2e7), (150.0, 1e7))
 
 

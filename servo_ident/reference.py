@@ -17,7 +17,7 @@ The MIAC's reference and dither: one object over :mod:`servo_ident.signals` (no 
 
 The position reference is the paper's sine, or a step, square wave or multisine, around an
 offset (mid-stroke for the cylinder). The dither is a small signal added to the valve command
-for persistent excitation while the loop is closed (plant.md, "Excitation": a sine alone
+for persistent excitation while the loop is closed (docs/plant.md, "Excitation": a sine alone
 excites order 2, the ARX(3) has six parameters): a PRBS whose clock is a few samples, so that
 its power sits in the band of the loop and of the hydraulic resonance rather than above it,
 or uniform white noise.

@@ -22,7 +22,7 @@ a float (returns a float) or, vectorised, at an array of instants; ``g.sample(n,
 with dither. Random ones (multisine phases, PRBS register, noise) take a ``seed`` and are
 reproducible; none keeps state, so two evaluations at the same instant agree.
 
-Persistent excitation (plant.md "Excitation"): a sine excites order 2 only; a multisine of
+Persistent excitation (docs/plant.md "Excitation"): a sine excites order 2 only; a multisine of
 ``n`` lines excites order ``2 n``, a PRBS of register length ``r`` is rich up to its
 period ``(2^r - 1)`` clocks.
 

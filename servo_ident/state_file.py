@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Crash-safe JSON state files ("no lost model", issue 4 item 4).
+Crash-safe JSON state files: no identified model is lost on a crash or restart.
 
 :func:`save_state` never leaves a half-written file behind: the JSON goes to a temporary file
 in the same directory, is flushed and ``fsync``-ed, then renamed over the target with

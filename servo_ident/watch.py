@@ -13,12 +13,12 @@
 # limitations under the License.
 
 """
-``servo-ident watch``: a live terminal view of a running servo_ident system (issue 6, item 3).
+``servo-ident watch``: a live terminal view of a running servo_ident system.
 
     servo-ident watch [--rate HZ] [--once] [--duration S] [--domain-id N] [--light]
                       [--window S] [--stale S] [--width COLS] [--ascii] [--<role>-topic NAME]
 
-The :class:`Watcher` node subscribes to the topic contract (design.md) with the publishers'
+The :class:`Watcher` node subscribes to the topic contract (docs/design.md) with the publishers'
 QoS (reliable for the sample and monitoring streams and /diagnostics, sensor-data QoS for the
 pressures), converts each message at the boundary and hands plain numbers to a
 :class:`~servo_ident.watch_view.WatchState`; :func:`run` spins it on its own Context and

@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""AWRLS, adaptive directional forgetting (estimators.md section 4)."""
+"""AWRLS, adaptive directional forgetting (docs/estimators.md section 4)."""
 
 import math
 

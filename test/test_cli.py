@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The servo-ident command (issue 2, deliverables 5 and 6: bad input through the CLI)."""
+"""The servo-ident command, including bad input through the CLI (``docs/estimators.md``)."""
 
 import csv
 import json

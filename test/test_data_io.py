@@ -38,7 +38,7 @@ PERIOD_NS = 1_000_000
 def write_bag(path, u, y, *, storage='sqlite3', t0_ns=1_700_000_000_000_000_000,
               skip_u=(), skip_y=(), shuffle_seed=None, command=None):
     """
-    Write a rosbag2 with the plant's two stamped JointState topics (design.md topic table).
+    Write a rosbag2 with the plant's two stamped JointState topics (docs/design.md topic table).
 
     Sample i is stamped ``t0 + i ms`` on both topics; indices in ``skip_u``/``skip_y`` are
     left out of that topic. ``shuffle_seed`` logs the messages in a random order (the

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The closed loop: plant + identifier + MIAC in lockstep (issue 5, deliverables 5-7).
+The closed loop: plant + identifier + MIAC in lockstep (``docs/design.md``, main job).
 
 Launch-free and in-process: every node on the ``ros`` fixture's context, one executor (the
 EventsExecutor on that context, for speed), bounded by simulated time. Short runs here; the

@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Shared-interface behaviour of all six estimators (EST_API.md, estimators.md s. 5-6)."""
+"""Shared-interface behaviour of all six estimators (``docs/estimators.md`` sections 5-6)."""
 
 import json
 

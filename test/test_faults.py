@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Fault tests (issue 6 item 2): garbage inputs, a killed controller, a restarted identifier, DDS.
+Fault tests: garbage inputs, a killed controller, a restarted identifier, DDS.
 
 Garbage goes in-process (the ``ros`` fixture) into each node alone, through the probes of the
 node tests; the faults that are processes (kill -9, restart, two runs on two domains) run the

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The compiled batch loop against the reference estimators (issue 6, deliverable 5).
+The compiled batch loop against the reference estimators (``docs/estimators.md``).
 
 The reference is ``run_batch(..., engine='python')``, i.e. the estimator classes' own
 ``update`` path. Where numpy's BLAS is the one the loop emulates (``dot_order``), the two

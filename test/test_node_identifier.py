@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Integration tests of the identifier node (issue 4 item 6): in-process, real DDS.
+Integration tests of the identifier node (``docs/design.md``): in-process, real DDS.
 
 A probe node publishes stamped u/y JointState messages of a known ARX(3) system; the offline
 estimator (the same class, fed the surviving samples with the same restart rule) is the
@@ -242,7 +242,7 @@ def surviving_oracle(method, samples, **options):
     """
     Feed the surviving samples [(index, u, y)] in index order; restart on every index jump.
 
-    This is the rule of design.md stated on the sample indices (a gap restarts the regressor
+    This is the rule of docs/design.md stated on the sample indices (a gap restarts the regressor
     history), independent of how the node's pairer implements it.
     """
     est = make_estimator(method, ArxStructure(3, 3, 0), **options)

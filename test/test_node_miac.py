@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The MIAC node with a probe in place of plant and identifier (issue 5, deliverable 4).
+The MIAC node with a probe in place of plant and identifier (``docs/tuning.md``).
 
 One Context per test (the ``ros`` fixture), the shipped YAML plus overrides; the probe
 publishes joint states, theta and the identifier's status one cycle at a time and reads the

@@ -14,7 +14,7 @@
 
 
 """
-The plant node in-process (issue 3, deliverable 6): modes, stamps, watchdog, parameters.
+The plant node in-process (``docs/design.md``): modes, stamps, watchdog, parameters.
 
 One Context per test (the ``ros`` fixture), the shipped YAML plus overrides, a probe node
 that plays the controller, bounded spinning.

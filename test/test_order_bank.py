@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Tests of the order bank (issue 4 item 5: best order by AIC and residual whiteness)."""
+"""Tests of the order bank: best order by AIC and residual whiteness."""
 
 import math
 

@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Tests of the stamp pairer (design.md: pair by stamp, count, restart on gaps)."""
+"""Tests of the stamp pairer (docs/design.md: pair by stamp, count, restart on gaps)."""
 
 import numpy as np
 import pytest

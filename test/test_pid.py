@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-PID forms and executors (issue 5, deliverable 1; tuning.md, PID forms).
+PID forms and executors (``docs/tuning.md``, PID forms).
 
 The expected sequences are written out from the formulas of the docstrings a few steps at a
 time; the long-run checks compare with scipy.signal.lfilter of ``Q / ((1 - z^-1) R~)``.

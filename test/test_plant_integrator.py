@@ -14,7 +14,7 @@
 
 
 """
-The RK4 sample step against scipy's Radau with tight tolerances (issue 3, deliverable 3).
+The RK4 sample step against scipy's Radau with tight tolerances (``docs/plant.md``).
 
 The zero-order-held command is piecewise constant, so the oracle integrates sample by
 sample, restarting at every sample instant, with the very right-hand side ``dynamics``.

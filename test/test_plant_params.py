@@ -13,7 +13,7 @@
 # limitations under the License.
 
 
-"""Tests of PlantParams: defaults from plant.md, derived values, validation with reasons."""
+"""Tests of PlantParams: defaults from docs/plant.md, derived values, validation with reasons."""
 
 import dataclasses
 import math
@@ -38,7 +38,7 @@ def test_defaults_match_the_spec_table():
 
 def test_derived_values_by_hand():
     p = PlantParams()
-    # plant.md: A_A = 1.2566e-3 m^2, A_B = 7.658e-4 m^2
+    # docs/plant.md: A_A = 1.2566e-3 m^2, A_B = 7.658e-4 m^2
     assert p.area_a == pytest.approx(1.2566e-3, rel=1e-4)
     assert p.area_b == pytest.approx(7.658e-4, rel=1e-4)
     assert p.kv == pytest.approx(8e-3 / 60.0 / math.sqrt(5e5))
@@ -46,7 +46,7 @@ def test_derived_values_by_hand():
     v_a, v_b = p.volumes(0.1)
     assert v_a == pytest.approx(8e-5 + p.area_a * 0.1)
     assert v_b == pytest.approx(8e-5 + p.area_b * 0.1)
-    # plant.md: about 59 Hz at mid-stroke, about 57 Hz minimum
+    # docs/plant.md: about 59 Hz at mid-stroke, about 57 Hz minimum
     assert p.natural_frequency() / (2 * math.pi) == pytest.approx(59.0, abs=0.5)
     f_min = min(p.natural_frequency(x) for x in (0.0, 0.05, 0.1, 0.15, 0.2)) / (2 * math.pi)
     assert 56.0 < f_min < 58.5
@@ -55,7 +55,7 @@ def test_derived_values_by_hand():
 
 def test_stiffest_rate_is_the_orifice_mode_of_the_spec():
     rate, source = PlantParams().stiffest_rate()
-    # plant.md "Integration": about -9e3 1/s, the open spool into the dead volume
+    # docs/plant.md "Integration": about -9e3 1/s, the open spool into the dead volume
     assert source == 'orifice/chamber'
     assert rate == pytest.approx(9e3, rel=0.02)
 

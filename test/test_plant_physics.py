@@ -14,7 +14,7 @@
 
 
 """
-Physics of the stand against independent oracles (issue 3, deliverable 3).
+Physics of the stand against independent oracles (``docs/plant.md``).
 
 Hand-computed orifice-flow balance, the closed-form hydraulic natural frequency, energy
 bounds for the end stops and pressures, and a long random-command run for robustness.
@@ -41,7 +41,7 @@ def _run(params, commands, x0):
 
 
 def _root(dp, dp_tr):
-    """Return the smoothed square root of plant.md eq. 2, written out for the oracle."""
+    """Return the smoothed square root of docs/plant.md eq. 2, written out for the oracle."""
     return dp / (dp ** 2 + dp_tr ** 2) ** 0.25
 
 
@@ -87,7 +87,7 @@ def test_steady_speed_matches_the_orifice_flow_balance(command, start):
     assert abs(v_sim - v_hand) < 1e-4 * abs(v_hand)
     assert abs(states[-1, L.V] - states[-21, L.V]) < 1e-6 * abs(v_hand)  # settled
     if command == 1.0:
-        assert v_hand == pytest.approx(0.4, abs=0.02)  # plant.md: about 0.4 m/s with 500 N
+        assert v_hand == pytest.approx(0.4, abs=0.02)  # docs/plant.md: about 0.4 m/s with 500 N
 
 
 def _numerical_jacobian(params, x, u):
@@ -121,7 +121,7 @@ def test_hydraulic_natural_frequency_from_the_jacobian(position):
     print(f'x = {position} m: |lambda| / 2 pi = {abs(pair) / (2 * math.pi):.3f} Hz, '
           f'w_h / 2 pi = {w_h / (2 * math.pi):.3f} Hz, zeta = {zeta:.4f}')
     assert abs(abs(pair) - w_h) < 0.05 * w_h
-    assert 0.0 < zeta < 0.05  # plant.md: very light damping with the valve closed
+    assert 0.0 < zeta < 0.05  # docs/plant.md: very light damping with the valve closed
 
 
 def test_hydraulic_natural_frequency_from_a_load_step():

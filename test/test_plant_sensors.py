@@ -45,7 +45,7 @@ def test_quantise_at_8_bit_by_hand():
 def test_position_transducer_resolution_matches_the_spec():
     p = PlantParams()
     position = Transducer(p.position_range, 0.0, p.adc_bits)
-    # plant.md: 10 V over 225 mm, 16 bit over +-10 V: 6.9 um per LSB
+    # docs/plant.md: 10 V over 225 mm, 16 bit over +-10 V: 6.9 um per LSB
     assert position.resolution == pytest.approx(6.87e-6, rel=1e-3)
     force = Transducer(p.force_range, 0.0, p.adc_bits)
     assert force.resolution == pytest.approx(20e3 / 2 ** 16)   # 0.305 N

@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""ARX structure and regressor layout (estimators.md section 1)."""
+"""ARX structure and regressor layout (docs/estimators.md section 1)."""
 
 import json
 

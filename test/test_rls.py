@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""RLS with constant forgetting against batch weighted least squares (estimators.md s. 2)."""
+"""RLS with constant forgetting against batch weighted least squares (docs/estimators.md s. 2)."""
 
 import numpy as np
 import pytest

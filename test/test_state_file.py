@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Tests of the crash-safe state files (issue 4 item 4: no lost model)."""
+"""Tests of the crash-safe state files (no identified model is lost)."""
 
 import json
 import os

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The guard and the supervisor (issue 5, deliverable 3; tuning.md, supervision).
+The guard and the supervisor (``docs/tuning.md``, supervision).
 
 One test per rejection path and per fall-back, each asserting the reason that reaches
 ``/diagnostics``; the closed-loop prediction is checked against numpy.roots and
@@ -301,7 +301,7 @@ def test_rate_limited_gain_change_converges_to_the_candidate():
     m1 = cylinder()
     sup = trusted(m1, max_rel_change=math.inf)
     sup.configure(max_rel_change=0.05)
-    m2 = cylinder(k=0.4 * math.sqrt(0.4))                 # supply 10 -> 4 MPa (plant.md)
+    m2 = cylinder(k=0.4 * math.sqrt(0.4))                 # supply 10 -> 4 MPa (docs/plant.md)
     target = pole_placement(m2)
     before = sup.design
     d = sup.step(m2.theta, HEALTHY)
@@ -370,7 +370,7 @@ def test_supervisor_validation():
 
 
 def test_control_library_imports_neither_ros_nor_python_control():
-    # the per-cycle path must not reach python-control (ms per call) or ROS (issue 5)
+    # the per-cycle path must not reach python-control (ms per call) or ROS (docs/tuning.md)
     code = ('import sys, servo_ident.control; '
             'print(sorted(m for m in sys.modules if m.split(".")[0] in '
             '("rclpy", "control", "std_msgs", "matplotlib")))')

@@ -13,12 +13,12 @@
 # limitations under the License.
 
 """
-Tuning rules against python-control as the oracle (issue 5, deliverable 2; tuning.md).
+Tuning rules against python-control as the oracle (``docs/tuning.md``).
 
 The loop of the identified model and the designed controller is built in python-control
 (``control.tf`` with ``dt = T0``, ``feedback``, ``poles``) and its poles are compared with
 where each rule says they land; ``K_u``, ``T_u`` with ``control.stability_margins``. Models:
-the ZOH discretisation of the cylinder's ``k w^2 / (s (s^2 + 2 zeta w s + w^2))`` (plant.md:
+the ZOH discretisation of the cylinder's ``k w^2 / (s (s^2 + 2 zeta w s + w^2))`` (docs/plant.md:
 integrator + ~59 Hz lightly damped resonance, 1 ms), stable second-order plants, and
 structures with ``na != nb`` and ``d > 0``.
 """
@@ -44,8 +44,8 @@ from servo_ident.control.ziegler_nichols import (ultimate_point, ziegler_nichols
                                                  ziegler_nichols_discrete)
 
 T0 = 1e-3
-W_H = 2 * math.pi * 59.0           # hydraulic natural frequency (plant.md)
-K_V = 0.4                          # m/s per unit valve command (plant.md: ~0.4 m/s full open)
+W_H = 2 * math.pi * 59.0           # hydraulic natural frequency (docs/plant.md)
+K_V = 0.4                          # m/s per unit valve command (docs/plant.md: ~0.4 m/s full open)
 
 
 def arx(Gd, d=0):
@@ -300,7 +300,7 @@ def test_pole_placement_second_order_is_the_4x4_system():
     a1, a2 = model.theta[:2]
     b1, b2 = model.theta[2:]
     w, z = 25.0, 0.9
-    # rest at the origin as in tuning.md (the plant's own pair is well damped enough to keep
+    # rest at the origin as in docs/tuning.md (the plant's own pair is well damped enough to keep
     # with the default resonance_zeta; switch that off)
     des = pole_placement(model, omega=w, zeta=z, resonance_zeta=None)
     assert des.is_pid and len(des.q) == 3 and len(des.r) == 2
@@ -333,7 +333,7 @@ def test_pole_placement_cylinder_default_targets():
 
 @pytest.mark.parametrize('zeta', [0.02, 0.05, 0.2])
 def test_pole_placement_defaults_are_robust_on_the_cylinder(zeta):
-    # the chosen targets leave margins (python-control) and survive plant.md's ranges:
+    # the chosen targets leave margins (python-control) and survive docs/plant.md's ranges:
     # mass x3 (w_h / sqrt 3) and supply 10 -> 4 MPa (valve gain x sqrt 0.4)
     model = cylinder(zeta)
     des = pole_placement(model)

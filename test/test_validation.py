@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Model validation (issue 2, deliverable 4) against independent oracles.
+Model validation (``docs/estimators.md``) against independent oracles.
 
 The oracles are written here from the model equation with explicit loops: least squares with
 ``np.linalg.lstsq`` on a regressor built sample by sample, prediction and simulation by the
@@ -35,7 +35,7 @@ DATA = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'hydraulic_actu
 
 
 def _z(u, y, t, na, nb, d):
-    """Return the regressor z_t written out from estimators.md section 1."""
+    """Return the regressor z_t written out from docs/estimators.md section 1."""
     return np.array([-y[t - i] for i in range(1, na + 1)]
                     + [u[t - d - j] for j in range(1, nb + 1)])
 

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-``servo-ident watch`` (issue 6, item 3): the model and its rendering, the Watcher, the CLI.
+``servo-ident watch``: the model and its rendering, the Watcher, the CLI.
 
 Three layers: the ROS-free :class:`WatchState` and :func:`render` on synthetic data against
 numpy oracles; the Watcher in one context with probe publishers of every message type; the

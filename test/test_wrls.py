@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The paper's time-varying forgetting factor, WRLS (estimators.md section 3)."""
+"""The paper's time-varying forgetting factor, WRLS (docs/estimators.md section 3)."""
 
 import numpy as np
 import pytest

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-PID executor, tuning rules and supervision (no ROS imports; tuning.md).
+PID executor, tuning rules and supervision (no ROS imports; docs/tuning.md).
 
 - :class:`ArxModel`: the identified model ``A y = z^-d B u`` as a value object;
 - :class:`Design`: every controller ``(1 - z^-1) R~ u = Q e`` a rule returns,

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The closed loop of an identified model and a design, predicted cheaply (tuning.md, cost).
+The closed loop of an identified model and a design, predicted cheaply (docs/tuning.md, cost).
 
 With the plant ``A y = z^-d B u`` and the controller ``(1 - z^-1) R~ u = Q (r - y)`` the
 characteristic polynomial is ``P = A (1 - z^-1) R~ + z^-d B Q``; its coefficient array in

@@ -13,10 +13,10 @@
 # limitations under the License.
 
 """
-Dahlin's controller from the identified model (tuning.md, rules).
+Dahlin's controller from the identified model (docs/tuning.md, rules).
 
 With the closed-loop time constant ``B`` and ``kappa = 1 - exp(-T0/B)`` the controller is
-``Q = kappa A(z^-1) / B(1)``, ``R = 1 - z^-1``: tuning.md's ``q = Q [1, a1, a2] / (b1 + b2)``
+``Q = kappa A(z^-1) / B(1)``, ``R = 1 - z^-1``: docs/tuning.md's ``q = Q [1, a1, a2] / (b1 + b2)``
 for a second-order model, the same formula for any ``na`` (then ``Q`` has ``na + 1`` terms and
 is a PID only for ``na <= 2``). The characteristic polynomial factors as
 ``A [(1 - z^-1) + kappa z^-d B / B(1)]``: the plant poles are cancelled and stay in the

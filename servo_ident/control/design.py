@@ -16,7 +16,7 @@
 The design record every tuning rule returns, and the rejection a rule raises.
 
 A design is the controller ``R(z^-1) u = Q(z^-1) e`` with ``R = (1 - z^-1) R~(z^-1)``,
-``R~ = 1 + r1 z^-1 + ..`` monic and ``Q = q0 + q1 z^-1 + ..`` (tuning.md, pole placement:
+``R~ = 1 + r1 z^-1 + ..`` monic and ``Q = q0 + q1 z^-1 + ..`` (docs/tuning.md, pole placement:
 ``R = (1 - z^-1)(1 + gamma z^-1)``, ``Q = q0 + q1 z^-1 + q2 z^-2``). A PID is the case
 ``R~ = 1``; the pole-placement PID adds ``gamma``; the exact pole-placement controller of a
 higher-order model has longer ``Q`` and ``R~``. :class:`servo_ident.control.pid.IncrementalPid`
@@ -24,8 +24,8 @@ executes every one of them exactly.
 
 The parallel gains ``kp, ki, kd`` are read from ``Q`` alone through the backward-difference
 expansion ``Q = ki T0 + kp delta + (kd/T0) delta^2 + ..`` (:mod:`servo_ident.control.pid_forms`;
-for three coefficients this is tuning.md's mapping). ``R~`` is a filter ``1/R~`` in series with
-that PID; its steady-state gain ``1/R~(1)`` scales the effective integral gain.
+for three coefficients this is the mapping of docs/tuning.md). ``R~`` is a filter ``1/R~`` in
+series with that PID; its steady-state gain ``1/R~(1)`` scales the effective integral gain.
 """
 
 from dataclasses import dataclass, field
@@ -154,7 +154,7 @@ class Design:
 
     @property
     def gamma(self) -> float:
-        """Return ``r1``, tuning.md's ``gamma`` of ``R = (1 - z^-1)(1 + gamma z^-1)``."""
+        """Return ``r1``, docs/tuning.md's ``gamma`` of ``R = (1 - z^-1)(1 + gamma z^-1)``."""
         return self.r[1] if len(self.r) > 1 else 0.0
 
     @property
@@ -169,7 +169,7 @@ class Design:
 
     @property
     def gains(self) -> Tuple[float, float, float]:
-        """Return ``(kp, ki, kd)`` of ``Q`` (tuning.md's mapping, ``R~`` not included)."""
+        """Return ``(kp, ki, kd)`` of ``Q`` (docs/tuning.md's mapping, ``R~`` not included)."""
         g = self.delta
         g = np.concatenate([g, np.zeros(max(0, 3 - g.size))])
         return (float(g[1]), float(g[0] / self.T0), float(g[2] * self.T0))

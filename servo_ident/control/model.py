@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The identified ARX model as a value object (estimators.md section 1).
+The identified ARX model as a value object (docs/estimators.md section 1).
 
 ``A(z^-1) y = z^-d B(z^-1) u`` with ``A = 1 + a1 z^-1 + .. + a_na z^-na`` and
 ``B = b1 z^-1 + .. + b_nb z^-nb``, ``theta = [a1..a_na, b1..b_nb]``, sample time ``T0``.
@@ -185,7 +185,7 @@ class ArxModel:
 
         ``A = (1 - z^-1) A~ + A(1) z^-na``; the quotient ``A~`` (degree ``na - 1``) is the
         cumulative sum of ``a`` without its last element. The model is integrating when the
-        remainder ``A(1)`` vanishes (tuning.md, SIMC: ``A = (1 - z^-1) A~``).
+        remainder ``A(1)`` vanishes (docs/tuning.md, SIMC: ``A = (1 - z^-1) A~``).
         """
         return np.cumsum(self.a)[:-1], self.a_at_one
 

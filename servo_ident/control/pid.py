@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-PID executors: the positional form and the incremental (velocity) form (tuning.md, PID forms).
+PID executors: the positional form and the incremental (velocity) form (docs/tuning.md, PID forms).
 
 :class:`PositionalPid` is the executor users expect from ros2_control's control_toolbox:
 output clamp, integral clamp, anti-windup by back-calculation or conditional integration,
@@ -90,7 +90,7 @@ class PositionalPid:
 
     - ``f(k) = a f(k-1) + (x(k) - x(k-1)) / (T_f + T0)``, ``a = T_f / (T_f + T0)``: the
       backward-Euler form of ``s / (T_f s + 1)`` (``T_f = 0``: the backward difference of
-      tuning.md); ``D = kd f``. The first step takes ``x(k-1) = x(k)`` (no kick).
+      docs/tuning.md); ``D = kd f``. The first step takes ``x(k-1) = x(k)`` (no kick).
     - ``I' = clip(I(k-1) + ki T0 e(k), i_min, i_max)`` (backward rectangle, stored as the sum
       of ``ki e T0``), ``v = kp e + I' + D``, ``u = clip(v, u_min, u_max)``.
     - anti-windup ``'conditional'``: when the clamp acts and the integral increment pushes
@@ -225,7 +225,7 @@ class IncrementalPid:
     Exact executor of ``(1 - z^-1) R~(z^-1) u = Q(z^-1) e`` in the velocity form.
 
     ``du(k) = -r1 du(k-1) - .. + q0 e(k) + q1 e(k-1) + ..``; for the pole-placement PID
-    ``R~ = 1 + gamma z^-1`` (tuning.md). The output ``u(k) = clip(u(k-1) + du(k))`` and the
+    ``R~ = 1 + gamma z^-1`` (docs/tuning.md). The output ``u(k) = clip(u(k-1) + du(k))`` and the
     stored history are those of the applied output: ``du(k)`` is kept as ``u(k) - u(k-1)``
     after the clamp, so the controller does not wind up while the valve is saturated.
 

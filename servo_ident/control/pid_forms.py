@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The three ways of writing the same discrete PID (tuning.md, PID forms).
+The three ways of writing the same discrete PID (docs/tuning.md, PID forms).
 
 - velocity (incremental) form ``du(k) = q0 e(k) + q1 e(k-1) + q2 e(k-2)``;
 - ideal form ``u = K_P [e + (1/T_I) int e + T_D de/dt]``, discretised with the backward
@@ -73,7 +73,7 @@ def ideal_from_parallel(kp: float, ki: float, kd: float) -> Triple:
 
 
 def q_from_ideal(K_P: float, T_I: float, T_D: float, T0: float) -> Triple:
-    """Return ``(q0, q1, q2)`` of the ideal form (tuning.md's mapping)."""
+    """Return ``(q0, q1, q2)`` of the ideal form (docs/tuning.md's mapping)."""
     return q_from_parallel(*parallel_from_ideal(K_P, T_I, T_D), T0)
 
 

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Pole-placement design from the identified model (tuning.md, rules: the default).
+Pole-placement design from the identified model (docs/tuning.md, rules: the default).
 
 Solve the Diophantine equation ``A (1 - z^-1) R~ + z^-d B Q = D`` for the controller
 ``(1 - z^-1) R~ u = Q e``; it cancels nothing, so it serves the integrating cylinder.
@@ -21,7 +21,7 @@ Solve the Diophantine equation ``A (1 - z^-1) R~ + z^-d B Q = D`` for the contro
 ``structure='minimal'`` (default) takes the controller of minimal degree that places every
 closed-loop pole: ``R~`` monic of degree ``nb + d - 1``, ``Q`` of degree ``na``; the equation is
 then a square Sylvester system of size ``n = na + nb + d``. For ``na = nb = 2, d = 0`` this is
-tuning.md's 4x4 system in ``(q0, q1, q2, gamma)``; for the plant's ARX(3) it is a PID with a
+docs/tuning.md's 4x4 system in ``(q0, q1, q2, gamma)``; for the plant's ARX(3) it is a PID with a
 second-order ``R~`` and a third ``Q`` coefficient (``Design.is_pid`` is False).
 
 ``structure='pid'`` keeps ``R~ = 1 + gamma z^-1``, ``Q = q0 + q1 z^-1 + q2 z^-2``. Where that
@@ -33,7 +33,7 @@ reported in ``Design.poles`` and ``Design.note``; the supervisor checks them lik
 
 Desired poles (all in the z-plane; the closed loop has exactly these):
 
-1. the dominant pair of natural frequency ``omega`` and damping ``zeta`` (tuning.md's ``d1``,
+1. the dominant pair of natural frequency ``omega`` and damping ``zeta`` (docs/tuning.md's ``d1``,
    ``d2``; default 2 pi 5 rad/s and 0.9);
 2. every lightly damped open-loop pair of ``A`` faster than ``omega`` (the hydraulic
    resonance, ~59 Hz, zeta ~0.02-0.1) is kept at its natural frequency with its damping
@@ -42,7 +42,7 @@ Desired poles (all in the z-plane; the closed loop has exactly these):
    of 1.5 and a modulus margin of 0.3 on the ARX(3) of the cylinder, against about 6-7 and
    0.8 this way. A higher ``resonance_zeta`` buys robustness of frozen gains to a lower
    resonance (mass x3) with more high-frequency controller gain (noise), a lower one the
-   reverse; test_tuning.py asserts the margins and the survival of plant.md's mass and
+   reverse; test_tuning.py asserts the margins and the survival of docs/plant.md's mass and
    supply-pressure changes;
 3. the rest at the origin.
 
@@ -86,7 +86,7 @@ def pair_polynomial(omega: float, zeta: float, T0: float) -> np.ndarray:
     """
     Return ``[1, d1, d2]``: the discrete pole pair of natural frequency and damping.
 
-    tuning.md: ``d1 = -2 exp(-zeta w T0) cos(w T0 sqrt(1 - zeta^2))``,
+    docs/tuning.md: ``d1 = -2 exp(-zeta w T0) cos(w T0 sqrt(1 - zeta^2))``,
     ``d2 = exp(-2 zeta w T0)``; for ``zeta > 1`` the cosine of an imaginary argument is the
     ``cosh`` of ``w T0 sqrt(zeta^2 - 1)`` (two real poles).
     """

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Skogestad's SIMC PI for an integrating plant (tuning.md, rules).
+Skogestad's SIMC PI for an integrating plant (docs/tuning.md, rules).
 
 The identified model is read as ``k' e^(-theta s) / s``: with ``A = (1 - z^-1) A~``
 (:meth:`ArxModel.integrator_split`) the velocity gain is ``k' = B(1) / (T0 A~(1))``, and the

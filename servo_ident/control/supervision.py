@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Supervision of the retune: what separates a service from a textbook formula (tuning.md).
+Supervision of the retune: what separates a service from a textbook formula (docs/tuning.md).
 
 Every control cycle :meth:`Supervisor.step` takes the newest ``theta`` and the estimator's
 :class:`Health` and returns a :class:`Decision`: the controller to run and one line saying

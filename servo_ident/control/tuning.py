@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-One interface to every tuning rule, selected by name (tuning.md, rules).
+One interface to every tuning rule, selected by name (docs/tuning.md, rules).
 
 >>> from servo_ident.control.model import ArxModel
 >>> m = ArxModel([-1.6, 0.64, 0.02, 0.015], na=2, nb=2, T0=0.01)

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Ziegler-Nichols from the identified model (tuning.md, rules).
+Ziegler-Nichols from the identified model (docs/tuning.md, rules).
 
 The ultimate gain ``K_u`` and period ``T_u`` are those of the identified loop under a
 proportional controller: the smallest gain at which a closed-loop pole reaches ``|z| = 1``

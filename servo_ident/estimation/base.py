@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The common step API of the recursive ARX estimators (estimators.md section 6).
+The common step API of the recursive ARX estimators (docs/estimators.md section 6).
 
 :class:`Estimator` owns everything that is the same for all methods: the ARX history
 (section 1), the a-priori error, rejection of non-finite samples, freeze, reset, the trace
@@ -54,7 +54,7 @@ _sum = np.add.reduce
 
 
 class Update(NamedTuple):
-    """Result of one accepted update (see EST_API.md)."""
+    """Result of one accepted update (``docs/estimators.md`` section 6)."""
 
     k: int
     """Index of the target sample in the accepted sample sequence."""

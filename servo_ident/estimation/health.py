@@ -15,7 +15,7 @@
 """
 On-line health measures of a recursive estimator: excitation and residual whiteness.
 
-The MIAC retunes only while the estimator is healthy (tuning.md, supervision): excitation
+The MIAC retunes only while the estimator is healthy (docs/tuning.md, supervision): excitation
 above a threshold and residuals not grossly non-white. Both are measured here on the running
 stream at a cost of a few microseconds per sample; the expensive parts (an eigenvalue
 decomposition, an autocorrelation) run only when a report is asked for.
@@ -24,7 +24,7 @@ decomposition, an autocorrelation) run only when a report is asked for.
   ``R_t = a R_{t-1} + (1 - a) z_t z_t'`` with ``a = 1 - 1/memory`` (normalised so that it
   estimates ``E[z z']`` over about ``memory`` samples). Its smallest eigenvalue says how well
   the least excited direction of the parameter space is seen (zero when the input is not
-  persistently exciting of the model's order, estimators.md section 2, wind-up), its
+  persistently exciting of the model's order, docs/estimators.md section 2, wind-up), its
   condition number how unevenly. The same weighting gives the running input variance.
 - :class:`ResidualWindow`: the last ``size`` a-priori errors in a ring buffer; its whiteness
   verdict is the autocorrelation test of :mod:`servo_ident.estimation.validation` (99 %

@@ -18,7 +18,7 @@ Compiled batch loop of the recursive estimators: the accelerator behind ``run_ba
 The estimator classes (``rls.py``, ``wrls.py``, ``adf.py``, ``kalman.py``, ``ngrad.py`` on
 ``base.py``) are the reference. :func:`run_kernel` runs the same per-sample recursion over
 a whole record as one numba-compiled loop (``numba.njit(cache=True)``: compiled once, then
-loaded from the on-disk cache) for RLS (estimators.md section 2), WRLS (section 3), AWRLS in
+loaded from the on-disk cache) for RLS (docs/estimators.md section 2), WRLS (section 3), AWRLS in
 both orders and both factor formulas (section 4), the Kalman filter and the normalised
 gradient (section 5), with the whole bookkeeping of
 :class:`~servo_ident.estimation.base.Estimator`: rejection of non-finite samples (history

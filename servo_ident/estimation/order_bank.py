@@ -15,7 +15,7 @@
 """
 A bank of recursive estimators, one per ARX order, run on the same sample stream.
 
-This automates the paper's n = 2 versus n = 3 check on-line (issue 4, item 5): every order
+This automates the paper's n = 2 versus n = 3 check on-line (``docs/estimators.md``): every order
 ``n`` gets its own ARX(n, n, d) estimator of the same method; each keeps the a-priori errors
 of its last ``window`` updates (:class:`~servo_ident.estimation.health.ResidualWindow`).
 On :meth:`OrderBank.evaluate` each order is scored by

@@ -15,7 +15,7 @@
 """
 Pair u and y samples by stamp and release the pairs in stamp order.
 
-design.md, topic contract: the identifier pairs the input ``u`` and the output ``y`` by their
+docs/design.md, topic contract: the identifier pairs the input ``u`` and the output ``y`` by their
 stamps, never by arrival order; unmatched or late samples are counted, and a gap in the sample
 sequence restarts the regressor history instead of joining samples that do not belong
 together. :class:`StampPairer` is that rule, free of ROS: stamps are integer nanoseconds.

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-ARX model structure and regressor (estimators.md section 1).
+ARX model structure and regressor (docs/estimators.md section 1).
 
 The model is::
 
@@ -44,7 +44,7 @@ def _count(name: str, value, low: int) -> int:
 @dataclass(frozen=True)
 class ArxStructure:
     """
-    Orders and delay of an ARX model (estimators.md section 1).
+    Orders and delay of an ARX model (docs/estimators.md section 1).
 
     Parameters
     ----------

@@ -16,7 +16,7 @@
 """
 Valve-controlled cylinder physics, sensors and integrator (no ROS imports).
 
-The simulated test stand of plant.md: a 4/3 proportional valve (second- or first-order
+The simulated test stand of docs/plant.md: a 4/3 proportional valve (second- or first-order
 spool, optional overlap), four turbulent metering edges, two compressible chambers with dead
 volumes, leakage and a cavitation floor, a piston with mass, Stribeck and viscous friction,
 load force and end stops, and an optional regulated supply; sampled through a D/A, noisy

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 
-"""The two cylinder chambers: volumes and pressure build-up (plant.md eq. 3)."""
+"""The two cylinder chambers: volumes and pressure build-up (docs/plant.md eq. 3)."""
 
 from servo_ident.plant.jit import kernel
 

@@ -14,7 +14,7 @@
 
 
 """
-The assembled right-hand side of the valve-cylinder model (plant.md "States and equations").
+The assembled right-hand side of the valve-cylinder model (docs/plant.md "States and equations").
 
 :func:`state_derivative` is the kernel (plain Python, compiled by numba inside the
 integrator); :func:`dynamics` wraps it in python-control's ``updfcn(t, x, u, params)`` shape
@@ -51,7 +51,7 @@ def rod_force(x, p) -> float:
     Return the force the rod passes to the load [N]: what the force transducer reads.
 
     ``p_A A_A - p_B A_B - F_f(v) - F_es(x, v)`` (friction and end stops act in the
-    cylinder), so that ``m v' = rod_force - F_ext`` (plant.md eq. 4); at rest it equals the
+    cylinder), so that ``m v' = rod_force - F_ext`` (docs/plant.md eq. 4); at rest it equals the
     load force.
     """
     v = x[L.V]
@@ -65,7 +65,7 @@ def state_derivative(x, u, p, dx) -> None:
     """
     Write ``dx/dt`` into ``dx`` for state ``x``, normalised valve command ``u``, packed ``p``.
 
-    Implements plant.md eqs. 1-5 in order: spool, metering edges, chambers (with leakage and
+    Implements docs/plant.md eqs. 1-5 in order: spool, metering edges, chambers (with leakage and
     the cavitation floor), piston (friction, load, end stops), regulated supply.
     """
     s_rate, s_acc = spool_rates(x[L.S], x[L.S_DOT], u, p[L.K_ORDER], p[L.K_WN], p[L.K_ZETA],

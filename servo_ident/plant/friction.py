@@ -13,7 +13,7 @@
 # limitations under the License.
 
 
-"""Piston and guide friction: Stribeck curve, smoothed sign, viscous part (plant.md eq. 4)."""
+"""Piston and guide friction: Stribeck curve, smoothed sign, viscous part (docs/plant.md eq. 4)."""
 
 import math
 

@@ -14,7 +14,7 @@
 
 
 """
-Fixed-step RK4 over one sample with the command held (plant.md "Integration").
+Fixed-step RK4 over one sample with the command held (docs/plant.md "Integration").
 
 Classic RK4 with ``h = T_s / substeps`` (0.1 ms by default, ``|lambda h| ~ 0.9`` for the
 stiffest mode), the zero-order-held command constant over the sample. After each substep

@@ -15,7 +15,7 @@
 """
 Index names of the state vector and of the packed parameter vector.
 
-State (plant.md "States and equations"): ``x = [s, s_dot, p_A, p_B, x, v]``, plus the
+State (docs/plant.md "States and equations"): ``x = [s, s_dot, p_A, p_B, x, v]``, plus the
 supply pressure ``p_S`` as a seventh state when the supply is regulated. The packed
 parameter vector is what :meth:`PlantParams.packed` builds and the compiled kernels read.
 """

@@ -17,7 +17,7 @@
 Small-signal model of the stand around a resting operating point.
 
 The valve-voltage-to-position path is an integrator plus the hydraulic resonance (plus the
-spool): the structure behind the paper's finding that ARX order 3 is adequate (plant.md,
+spool): the structure behind the paper's finding that ARX order 3 is adequate (docs/plant.md,
 "What it implies"). :func:`linearise` returns it as continuous state-space matrices from
 central differences of :func:`~servo_ident.plant.dynamics.dynamics`.
 

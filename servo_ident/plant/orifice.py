@@ -13,7 +13,7 @@
 # limitations under the License.
 
 
-"""Turbulent flow through the four metering edges, smoothed square root (plant.md eq. 2)."""
+"""Turbulent flow through the four metering edges, smoothed square root (docs/plant.md eq. 2)."""
 
 from servo_ident.plant.jit import kernel
 

@@ -15,7 +15,7 @@
 """
 The test stand's parameters: one typed, validated, immutable object in SI units.
 
-Defaults are the self-consistent laboratory stand of plant.md ("Default parameter set").
+Defaults are the self-consistent laboratory stand of docs/plant.md ("Default parameter set").
 Every field carries its unit, an inclusive valid range and a one-line description in the
 dataclass field metadata (:func:`describe`), which the plant node turns into ROS parameter
 descriptors, so the range and the words live in one place.
@@ -29,7 +29,7 @@ import numpy as np
 
 from servo_ident.plant import layout
 
-#: Full scale of the converters and the command: +-10 V is command +-1 (plant.md).
+#: Full scale of the converters and the command: +-10 V is command +-1 (docs/plant.md).
 FULL_SCALE_VOLTS = 10.0
 #: Classic RK4 is stable for real eigenvalues with |lambda h| < 2.785; keep a margin.
 RK4_LIMIT = 2.5
@@ -44,7 +44,7 @@ def _param(default: Any, unit: str, low: Optional[float], high: Optional[float],
 @dataclass(frozen=True)
 class PlantParams:
     """
-    Parameters of the valve-controlled cylinder with mass load (plant.md), SI units.
+    Parameters of the valve-controlled cylinder with mass load (docs/plant.md), SI units.
 
     Construct with keyword arguments; every value is checked against its range and the
     combinations are checked too (rod narrower than the bore, supply above tank, RK4
@@ -63,7 +63,7 @@ class PlantParams:
 
     """
 
-    # supply and tank (plant.md eq. 5)
+    # supply and tank (docs/plant.md eq. 5)
     supply_pressure: float = _param(10e6, 'Pa', 1e5, 40e6,
                                     'Supply pressure p_S (the pressure valve setpoint when '
                                     'the supply is regulated).')
@@ -74,7 +74,7 @@ class PlantParams:
     supply_tau: Optional[float] = _param(None, 's', 1e-3, 10.0,
                                          'Time constant of the first-order regulated supply; '
                                          'None = constant supply pressure.')
-    # cylinder geometry (plant.md eq. 3)
+    # cylinder geometry (docs/plant.md eq. 3)
     bore: float = _param(0.040, 'm', 5e-3, 0.5, 'Piston (bore) diameter.')
     rod: float = _param(0.025, 'm', 0.0, 0.5, 'Rod diameter (chamber B side).')
     stroke: float = _param(0.200, 'm', 0.01, 5.0, 'Stroke L: the piston moves in [0, L].')
@@ -85,7 +85,7 @@ class PlantParams:
     bulk_modulus: float = _param(1.2e9, 'Pa', 1e8, 2.5e9, 'Effective oil bulk modulus beta.')
     leakage: float = _param(2e-13, 'm^3/(s Pa)', 0.0, 1e-10,
                             'Internal leakage coefficient C_Li across the piston.')
-    # load (plant.md eq. 4)
+    # load (docs/plant.md eq. 4)
     mass: float = _param(100.0, 'kg', 1.0, 1e4, 'Moving mass m (piston, rod, slider, weights).')
     load_force: float = _param(500.0, 'N', -1e5, 1e5,
                                'External load force F_ext, positive against extension.')
@@ -98,7 +98,7 @@ class PlantParams:
                                    'Width v_eps of the smoothed friction sign tanh(v / v_eps).')
     endstop_stiffness: float = _param(1e8, 'N/m', 1e5, 1e10, 'End-stop spring k_es.')
     endstop_damping: float = _param(1e5, 'N s/m', 0.0, 1e7, 'End-stop damper c_es.')
-    # valve (plant.md eqs. 1-2)
+    # valve (docs/plant.md eqs. 1-2)
     rated_flow: float = _param(8.0 / 60000.0, 'm^3/s', 1e-6, 1e-2,
                                'Rated flow Q_N per metering edge at rated_dp (8 l/min).')
     rated_dp: float = _param(5e5, 'Pa', 1e4, 1e7,
@@ -112,7 +112,7 @@ class PlantParams:
     spool_tau: float = _param(4e-3, 's', 1e-4, 1.0, 'Spool time constant tau_v (first order).')
     overlap: float = _param(0.0, '', 0.0, 0.5,
                             'Spool overlap s0 (dead band, fraction of the spool travel).')
-    # sampled interface (plant.md "Sampled interface")
+    # sampled interface (docs/plant.md "Sampled interface")
     sample_time: float = _param(1e-3, 's', 1e-4, 0.1, 'Sample time T_s of the loop.')
     substeps: int = _param(10, '', 1, 1000, 'RK4 substeps per sample (h = T_s / substeps).')
     dac_bits: int = _param(16, '', 8, 24, 'D/A resolution over +-10 V (the command).')
@@ -190,7 +190,7 @@ class PlantParams:
         return layout.N_STATES + (1 if self.regulated_supply else 0)
 
     def volumes(self, position: float) -> Tuple[float, float]:
-        """Return the chamber volumes ``(V_A, V_B)`` at piston ``position`` (plant.md eq. 3)."""
+        """Return the chamber volumes ``(V_A, V_B)`` at ``position`` (docs/plant.md eq. 3)."""
         return (self.dead_volume_a + self.area_a * position,
                 self.dead_volume_b + self.area_b * (self.stroke - position))
 
@@ -198,7 +198,7 @@ class PlantParams:
         """
         Return the hydraulic natural frequency w_h [rad/s] at ``position`` (default mid-stroke).
 
-        ``w_h^2 = (beta / m) (A_A^2 / V_A + A_B^2 / V_B)`` (plant.md, "What it implies").
+        ``w_h^2 = (beta / m) (A_A^2 / V_A + A_B^2 / V_B)`` (docs/plant.md, "What it implies").
         """
         x = self.stroke / 2.0 if position is None else position
         v_a, v_b = self.volumes(x)
@@ -209,7 +209,7 @@ class PlantParams:
         """
         Return an estimate of the largest eigenvalue magnitude [1/s] and the mode it belongs to.
 
-        Candidates (plant.md "Integration"): a chamber filling through an open edge near zero
+        Candidates (docs/plant.md "Integration"): a chamber filling through an open edge near zero
         pressure drop, ``beta K_v / (V_0 sqrt(dp_tr))``; the friction sign at rest,
         ``(F_S / v_eps + b) / m``; the end stops, ``c_es / m`` and ``sqrt(k_es / m)``; the
         hydraulic resonance at the stroke ends; the spool.

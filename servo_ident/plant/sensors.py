@@ -14,7 +14,7 @@
 
 
 """
-The converters and transducers of the sampled interface (plant.md "Sampled interface").
+The converters and transducers of the sampled interface (docs/plant.md "Sampled interface").
 
 A bipolar converter over +-10 V with ``bits`` of resolution has ``2^bits`` codes of
 ``20 V / 2^bits`` (0.305 mV at 16 bit) from ``-2^(bits-1)`` to ``2^(bits-1) - 1``: the

@@ -14,7 +14,7 @@
 
 
 """
-The sampled test stand: the plant as the real-time target sees it (plant.md, sampled).
+The sampled test stand: the plant as the real-time target sees it (docs/plant.md, sampled).
 
 Per sample ``k`` at ``t_k = k T_s``: the transducers are read (noise, 16-bit A/D), velocity
 is the backward difference of the sampled position, then the command goes through the D/A
@@ -89,7 +89,7 @@ class TestStand:
     Parameters
     ----------
     params : PlantParams, optional
-        The stand (default: plant.md's default set).
+        The stand (default: docs/plant.md's default set).
     seed : int
         Seed of the measurement-noise generator; the same seed and commands give the same
         run.

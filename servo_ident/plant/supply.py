@@ -18,7 +18,7 @@ The optional regulated supply: a first-order lag towards the pressure valve's se
 
 With ``supply_tau`` set, the supply pressure is a state that follows the setpoint
 ``supply_pressure`` with time constant ``tau_S`` (20-50 ms on a proportional pressure valve,
-plant.md eq. 5), so a setpoint change is a supply-pressure drop or rise, not a jump.
+docs/plant.md eq. 5), so a setpoint change is a supply-pressure drop or rise, not a jump.
 """
 
 from servo_ident.plant.jit import kernel

@@ -14,7 +14,7 @@
 
 
 """
-The proportional valve's spool: its dynamics and its metering opening (plant.md eq. 1).
+The proportional valve's spool: its dynamics and its metering opening (docs/plant.md eq. 1).
 
 The command ``u`` reaching these functions is already normalised (``u / u_max``, -1..1).
 """
