@@ -14,12 +14,15 @@
 
 """Shared pytest fixtures."""
 
+import os
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = ROOT.parent / 'shared' / 'data'
+# the shared data set beside the repository; SERVO_IDENT_SHARED_DATA overrides the directory
+# (for a checkout that does not sit next to shared/, such as a git worktree)
+SHARED_DATA = Path(os.environ.get('SERVO_IDENT_SHARED_DATA') or ROOT.parent / 'shared' / 'data')
 
 
 @pytest.fixture

@@ -16,12 +16,12 @@
 
 import csv
 import json
-import os
 from pathlib import Path
 import re
 import subprocess
 import sys
 
+from conftest import SHARED_DATA
 import numpy as np
 import pytest
 
@@ -30,10 +30,7 @@ from servo_ident.estimation import ArxStructure, make_estimator, run_batch
 from servo_ident.estimation.validation import arx_least_squares, validate_model
 from test_data_io import U_TOPIC, write_bag, Y_TOPIC
 
-# the shared data set beside the repository; SERVO_IDENT_SHARED_DATA overrides the directory
-# (for a checkout that does not sit next to shared/, such as a git worktree)
-DATA = Path(os.environ.get('SERVO_IDENT_SHARED_DATA') or
-            Path(__file__).resolve().parents[2] / 'shared' / 'data') / 'hydraulic_actuator.csv'
+DATA = SHARED_DATA / 'hydraulic_actuator.csv'
 REFERENCE = [-1.627939, 0.482985, 0.204824, -0.676455, 0.577403]
 ID_ARGS = [str(DATA), '--u', 'u', '--y', 'p', '--na', '3', '--nb', '2', '--delay', '0']
 

@@ -16,9 +16,9 @@
 
 import csv
 from decimal import Decimal, getcontext
-import os
 from pathlib import Path
 
+from conftest import SHARED_DATA
 import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -26,9 +26,7 @@ from rosbags.typesys import get_typestore, Stores
 
 from servo_ident.data_io import _load_csv_arrow, extract_field, load_bag, load_csv, load_samples
 
-# the shared data set beside the repository; SERVO_IDENT_SHARED_DATA overrides the directory
-DATA = Path(os.environ.get('SERVO_IDENT_SHARED_DATA') or
-            Path(__file__).resolve().parents[2] / 'shared' / 'data') / 'hydraulic_actuator.csv'
+DATA = SHARED_DATA / 'hydraulic_actuator.csv'
 U_TOPIC = '/servo/applied_command'
 Y_TOPIC = '/servo/joint_states'
 STORAGES = {'sqlite3': StoragePlugin.SQLITE3, 'mcap': StoragePlugin.MCAP}

@@ -21,8 +21,8 @@ difference equation, correlations with ``np.correlate``.
 """
 
 import math
-from pathlib import Path
 
+from conftest import SHARED_DATA
 import numpy as np
 import pytest
 
@@ -31,7 +31,7 @@ from servo_ident.estimation.validation import (
     aic, arx_least_squares, autocorrelation, compare_orders, cross_correlation, fit_percent,
     fpe, one_step_prediction, rms, simulate, validate_model, Z99)
 
-DATA = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'hydraulic_actuator.csv'
+DATA = SHARED_DATA / 'hydraulic_actuator.csv'
 
 
 def _z(u, y, t, na, nb, d):
