@@ -134,13 +134,14 @@ def load_samples(path: str | Path, u: str, y: str, fast: Optional[bool] = None) 
     Load a CSV file or a rosbag2 recording, chosen by what ``path`` is.
 
     A directory, or a file ending in ``.mcap`` or ``.db3``, is read as a rosbag2 recording
-    (:func:`load_bag`); any other file as CSV (:func:`load_csv`, which takes ``fast``).
+    (:func:`load_bag`); any other file as CSV (:func:`load_csv`). ``fast`` False reads with
+    the reference parsers only (same result, slower).
     """
     p = Path(path)
     if not p.exists():
         raise ValueError(f'no such file or directory: {str(p)!r}')
     if p.is_dir() or p.suffix.lower() in BAG_SUFFIXES:
-        return load_bag(p, u, y)
+        return load_bag(p, u, y, fast=fast is not False)
     return load_csv(p, u, y, fast)
 
 
@@ -331,7 +332,7 @@ def _stamp_ns(msg: Any) -> int | None:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def load_bag(path: str | Path, u: str, y: str) -> SampleRecord:
+def load_bag(path: str | Path, u: str, y: str, fast: bool = True) -> SampleRecord:
     """
     Read u and y from a rosbag2 recording given as ``TOPIC[:FIELD]`` specifications.
 
@@ -346,6 +347,10 @@ def load_bag(path: str | Path, u: str, y: str) -> SampleRecord:
     larger than ``GAP_FACTOR`` times the median step starts a new segment. Without stamps,
     the n-th u message pairs with the n-th y message in the order they were logged and the
     surplus of the longer topic is counted as unmatched.
+
+    ``fast`` (default) reads the fields of all messages of a topic at once when they share
+    one layout (:mod:`servo_ident.cdr_columns`); otherwise, and with ``fast=False``, every
+    message is deserialised. Both give the same record and the same messages.
     """
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.typesys import get_typestore, Stores
@@ -369,26 +374,65 @@ def load_bag(path: str | Path, u: str, y: str) -> SampleRecord:
             u_field = u_field or _default_field(u_topic, topics[u_topic].msgtype)
             y_field = y_field or _default_field(y_topic, topics[y_topic].msgtype)
             wanted = [c for c in reader.connections if c.topic in (u_topic, y_topic)]
-            u_msgs, y_msgs = [], []
-            for connection, _, raw in reader.messages(connections=wanted):
-                msg = reader.deserialize(raw, connection.msgtype)
-                if connection.topic == u_topic:
-                    u_msgs.append((_stamp_ns(msg), _read(msg, u_field, u_topic, len(u_msgs))))
-                if connection.topic == y_topic:
-                    y_msgs.append((_stamp_ns(msg), _read(msg, y_field, y_topic, len(y_msgs))))
+            columns = None
+            if fast:
+                raws = {u_topic: [], y_topic: []}
+                appends = {c.id: raws[c.topic].append for c in wanted}
+                for connection, _, raw in reader.messages(connections=wanted):
+                    appends[connection.id](raw)
+                columns = _columns(raws, topics, (u_topic, u_field), (y_topic, y_field))
+                del raws
+            if columns is None:         # read again, message by message in log order
+                logged = ((c.topic, raw) for c, _, raw in reader.messages(connections=wanted))
+                u_msgs, y_msgs = _deserialised(reader, logged, topics, (u_topic, u_field),
+                                               (y_topic, y_field))
     except AnyReaderError as err:
         raise ValueError(f'cannot read bag {str(p)!r}: {err}') from None
     u_name, y_name = f'{u_topic}:{u_field}', f'{y_topic}:{y_field}'
     source = str(p)
+    if columns is None:
+        u_stamps = [s for s, _ in u_msgs]
+        y_stamps = [s for s, _ in y_msgs]
+        stamped = all(s is not None for s in u_stamps + y_stamps)
+        u_col = (np.array(u_stamps, dtype=np.int64) if stamped and u_stamps else None,
+                 np.array([v for _, v in u_msgs], dtype=float))
+        y_col = (np.array(y_stamps, dtype=np.int64) if stamped and y_stamps else None,
+                 np.array([v for _, v in y_msgs], dtype=float))
+        columns = (u_col, y_col)
+    (u_stamps, u_values), (y_stamps, y_values) = columns
     if u_topic == y_topic:
-        return _record([s for s, _ in u_msgs], [v for _, v in u_msgs],
-                       [v for _, v in y_msgs], 0, source, u_name, y_name, ())
-    if u_msgs and y_msgs and all(s is not None for s, _ in u_msgs + y_msgs):
-        return _pair_by_stamp(u_msgs, y_msgs, source, u_name, y_name)
-    n = min(len(u_msgs), len(y_msgs))
+        return _record(u_stamps, u_values, y_values, 0, source, u_name, y_name, ())
+    if u_values.size and y_values.size and u_stamps is not None and y_stamps is not None:
+        return _pair_by_stamp(u_stamps, u_values, y_stamps, y_values, source, u_name, y_name)
+    n = min(u_values.size, y_values.size)
     note = 'paired by logging order (a topic without header.stamp)'
-    return _record([None] * n, [v for _, v in u_msgs[:n]], [v for _, v in y_msgs[:n]],
-                   len(u_msgs) + len(y_msgs) - 2 * n, source, u_name, y_name, (note,))
+    return _record(None, u_values[:n], y_values[:n], u_values.size + y_values.size - 2 * n,
+                   source, u_name, y_name, (note,))
+
+
+def _columns(raws: dict, topics, *specs) -> Optional[tuple]:
+    """Return ``((stamps, values), (stamps, values))`` of u and y read at once, or None."""
+    from servo_ident import cdr_columns
+    out = []
+    for topic, fieldpath in specs:
+        column = cdr_columns.extract(raws[topic], topics[topic].msgtype, fieldpath)
+        if column is None or not np.isfinite(column[1]).all():
+            return None         # the message-by-message path decides, and names the message
+        out.append(column)
+    return tuple(out)
+
+
+def _deserialised(reader, logged, topics, u_spec: tuple, y_spec: tuple) -> tuple:
+    """Return u's and y's ``[(stamp_ns or None, value)]``, deserialising in log order."""
+    (u_topic, u_field), (y_topic, y_field) = u_spec, y_spec
+    u_msgs, y_msgs = [], []
+    for topic, raw in logged:
+        msg = reader.deserialize(raw, topics[topic].msgtype)
+        if topic == u_topic:
+            u_msgs.append((_stamp_ns(msg), _read(msg, u_field, u_topic, len(u_msgs))))
+        if topic == y_topic:
+            y_msgs.append((_stamp_ns(msg), _read(msg, y_field, y_topic, len(y_msgs))))
+    return u_msgs, y_msgs
 
 
 def _default_field(topic: str, msgtype: str | None) -> str:
@@ -413,32 +457,29 @@ def _read(msg: Any, fieldpath: str, topic: str, index: int) -> float:
     return value
 
 
-def _pair_by_stamp(u_msgs: list, y_msgs: list, source: str, u_name: str,
-                   y_name: str) -> SampleRecord:
-    """Pair stamped u and y values with equal stamps, in stamp order."""
-    u_map, y_map = {}, {}
-    duplicates = 0
-    for msgs, table in ((u_msgs, u_map), (y_msgs, y_map)):
-        for stamp, value in msgs:
-            if stamp in table:
-                duplicates += 1
-            else:
-                table[stamp] = value
-    common = sorted(u_map.keys() & y_map.keys())
-    unmatched = duplicates + len(u_map) + len(y_map) - 2 * len(common)
-    return _record(common, [u_map[s] for s in common], [y_map[s] for s in common],
-                   unmatched, source, u_name, y_name, ('paired by header.stamp',))
+def _pair_by_stamp(u_stamps: np.ndarray, u_values: np.ndarray, y_stamps: np.ndarray,
+                   y_values: np.ndarray, source: str, u_name: str, y_name: str) -> SampleRecord:
+    """Pair stamped u and y values with equal stamps, in stamp order (first of repeats)."""
+    u_unique, u_first = np.unique(u_stamps, return_index=True)
+    y_unique, y_first = np.unique(y_stamps, return_index=True)
+    duplicates = (u_stamps.size - u_unique.size) + (y_stamps.size - y_unique.size)
+    common, iu, iy = np.intersect1d(u_unique, y_unique, assume_unique=True,
+                                    return_indices=True)
+    unmatched = duplicates + u_unique.size + y_unique.size - 2 * common.size
+    return _record(common, u_values[u_first[iu]], y_values[y_first[iy]], unmatched, source,
+                   u_name, y_name, ('paired by header.stamp',))
 
 
-def _record(stamps_ns: list, u_values: list, y_values: list, unmatched: int, source: str,
-            u_name: str, y_name: str, notes: tuple) -> SampleRecord:
+def _record(stamps_ns: Optional[np.ndarray], u_values: np.ndarray, y_values: np.ndarray,
+            unmatched: int, source: str, u_name: str, y_name: str,
+            notes: tuple) -> SampleRecord:
     """Build a SampleRecord, with segments split at stamp gaps."""
-    if not u_values:
+    if not len(u_values):
         raise ValueError(f'no (u, y) sample pairs in {source!r} for {u_name} and {y_name}'
                          f'{" (no equal stamps)" if unmatched else ""}')
     stamps = None
     segments = (0,)
-    if stamps_ns and all(s is not None for s in stamps_ns):
+    if stamps_ns is not None:
         stamps = np.asarray(stamps_ns, dtype=np.int64)
         steps = np.diff(stamps)
         if steps.size:

@@ -389,3 +389,88 @@ def test_same_column_twice_and_other_columns_unparsed(tmp_path):
     np.testing.assert_array_equal(rec.u, [1.25, -3.0])
     np.testing.assert_array_equal(rec.y, rec.u)
     assert _load_csv_arrow(p, 'u', 'note') is None      # a text column: refused
+
+
+# ---------------------------------------------------------------------------- rosbag2, fast path
+# Oracle: the message-by-message reader (rosbags' deserialiser), load_bag(..., fast=False).
+
+def _same_record(a, b):
+    assert a.u.tobytes() == b.u.tobytes() and a.y.tobytes() == b.y.tobytes()
+    assert (a.stamps is None) == (b.stamps is None)
+    if a.stamps is not None:
+        np.testing.assert_array_equal(a.stamps, b.stamps)
+    assert (a.source, a.u_name, a.y_name, a.segments, a.n_unmatched, a.notes) == \
+        (b.source, b.u_name, b.y_name, b.segments, b.n_unmatched, b.notes)
+
+
+FAST_CASES = [      # (writer options, u spec, y spec)
+    ({}, U_TOPIC, Y_TOPIC),
+    ({'shuffle_seed': 3, 'skip_u': {17}, 'skip_y': {40, 41}}, U_TOPIC, Y_TOPIC),
+    ({}, f'{Y_TOPIC}:effort[0]', f'{Y_TOPIC}:velocity[-1]'),
+    ({'command': 'u'}, '/servo/command', Y_TOPIC),
+    ({'command': 'u'}, '/servo/command', '/servo/command:data'),
+]
+
+
+@pytest.mark.parametrize('options, u_spec, y_spec', FAST_CASES)
+def test_bag_fast_path_equals_message_by_message(tmp_path, storage, monkeypatch, options,
+                                                 u_spec, y_spec):
+    u, y = _signals(60, seed=5)
+    options = dict(options)
+    if options.get('command') == 'u':
+        options['command'] = u * 3.0
+    bag = write_bag(tmp_path / 'bag', u, y, storage=storage, **options)
+    slow = load_bag(bag, u_spec, y_spec, fast=False)
+    import servo_ident.data_io as data_io
+
+    def refuse(*args):
+        raise AssertionError('the fast path was not taken')
+    monkeypatch.setattr(data_io, '_deserialised', refuse)
+    _same_record(load_bag(bag, u_spec, y_spec), slow)
+
+
+def _joint_states(ts, n, names=('piston',), frame='', position=None):
+    js = ts.types['sensor_msgs/msg/JointState']
+    header = ts.types['std_msgs/msg/Header']
+    time = ts.types['builtin_interfaces/msg/Time']
+    out = []
+    for i in range(n):
+        p = np.array([float(i) * 0.5 if position is None else position[i]])
+        msg = js(header=header(stamp=time(sec=i - 2, nanosec=999_999_999 - i), frame_id=frame),
+                 name=list(names), position=p, velocity=np.array([1.0, 2.0]),
+                 effort=np.array([], dtype=float))
+        out.append(bytes(ts.serialize_cdr(msg, js.__msgtype__)))
+    return out
+
+
+def test_cdr_columns_reads_every_message_or_refuses():
+    from servo_ident import cdr_columns
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    raws = _joint_states(ts, 50, names=('a', 'bcd'), frame='base_link')
+    stamps, values = cdr_columns.extract(raws, 'sensor_msgs/msg/JointState', 'position[0]')
+    msgs = [ts.deserialize_cdr(r, 'sensor_msgs/msg/JointState') for r in raws]
+    assert values.tolist() == [m.position[0] for m in msgs]
+    assert stamps.tolist() == [m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+                               for m in msgs]                    # negative sec included
+    _, vel = cdr_columns.extract(raws, 'sensor_msgs/msg/JointState', 'velocity[1]')
+    assert vel.tolist() == [2.0] * 50
+    for bad_field in ('effort[0]', 'velocity[2]', 'name[0]', 'header.stamp.sec'):
+        assert cdr_columns.extract(raws, 'sensor_msgs/msg/JointState', bad_field) is None
+    # one message with another frame_id of the same length: the layout check refuses
+    odd = _joint_states(ts, 1, names=('a', 'bcd'), frame='base_lonk')
+    assert cdr_columns.extract(raws[:10] + odd + raws[10:], 'sensor_msgs/msg/JointState',
+                               'position[0]') is None
+    other = _joint_states(ts, 1, names=('a', 'bc'), frame='base_link')       # other length
+    assert cdr_columns.extract(raws + other, 'sensor_msgs/msg/JointState',
+                               'position[0]') is None
+    assert cdr_columns.extract(raws, 'sensor_msgs/msg/Imu', 'position[0]') is None
+    assert cdr_columns.extract([], 'sensor_msgs/msg/JointState', 'position[0]') is None
+
+
+def test_bag_with_a_nan_is_reported_by_message_not_read_fast(tmp_path, storage):
+    u, y = _signals(30, seed=6)
+    u[12] = np.nan
+    bag = write_bag(tmp_path / 'bag', u, y, storage=storage)
+    with pytest.raises(ValueError, match=r"topic '/servo/applied_command' message 12: "
+                                         r'non-finite value nan'):
+        load_bag(bag, U_TOPIC, Y_TOPIC)

@@ -1,0 +1,148 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+One numeric field of many serialised ROS 2 messages at once, as numpy columns.
+
+A rosbag2 stores each message as CDR bytes. Deserialising a message costs tens of
+microseconds in Python, so a one-hour 1 kHz recording (3.6e6 samples on two topics) would take
+minutes. The messages of one topic from one publisher almost always share one layout: the same
+frame_id, the same joint names, arrays of the same lengths. Then every field sits at the same
+byte offset in every message, and a field of all messages is one strided numpy view.
+
+:func:`extract` finds the offsets by walking the first message (little-endian CDR, alignment
+relative to the payload after the 4-byte encapsulation header) and takes the view only after
+checking that every message has the first message's length and *identical bytes everywhere
+except in the numbers themselves* (the stamp and the float64 array payloads) - which is what
+makes the offsets the same. Anything else (another type or field, a different layout in one
+message, big-endian data, an index out of range) returns None, and the caller deserialises
+message by message. Supported: ``sensor_msgs/msg/JointState`` (``position``, ``velocity``,
+``effort`` with an index, and ``header.stamp``) and ``std_msgs/msg/Float64`` (``data``).
+"""
+
+import re
+from typing import List, Optional, Tuple
+
+import numpy as np
+
+_CDR_LE = b'\x00\x01'
+_ARRAY_FIELD = re.compile(r'^(position|velocity|effort)\[(-?\d+)\]$')
+_CHUNK_ROWS = 1 << 18           # rows compared at a time (bounds the temporary memory)
+
+
+def _align(offset: int, size: int) -> int:
+    """Return ``offset`` rounded up to ``size`` relative to the payload start (byte 4)."""
+    return offset + (-(offset - 4)) % size
+
+
+def _u32(raw: bytes, offset: int) -> int:
+    return int.from_bytes(raw[offset:offset + 4], 'little')
+
+
+def joint_state_layout(raw: bytes) -> Optional[dict]:
+    """
+    Return the byte layout of one CDR JointState, or None if it is not one.
+
+    ``{'stamp': 4, 'arrays': {name: (offset, count)}, 'numbers': [(start, stop), ..]}``:
+    the stamp (int32 sec, uint32 nanosec) at byte 4, the float64 payload of each array, and
+    the byte ranges that hold numbers (everything else is layout).
+    """
+    if len(raw) < 16 or raw[:2] != _CDR_LE:
+        return None
+    offset = 12 + 4 + _u32(raw, 12)                 # frame_id: length (with NUL) + bytes
+    offset = _align(offset, 4)
+    if offset + 4 > len(raw):
+        return None
+    n_names = _u32(raw, offset)
+    offset += 4
+    for _ in range(n_names):
+        offset = _align(offset, 4)
+        if offset + 4 > len(raw):
+            return None
+        offset += 4 + _u32(raw, offset)
+    arrays = {}
+    numbers = [(4, 12)]
+    for name in ('position', 'velocity', 'effort'):
+        offset = _align(offset, 4)
+        if offset + 4 > len(raw):
+            return None
+        count = _u32(raw, offset)
+        offset += 4
+        if count:
+            offset = _align(offset, 8)
+        arrays[name] = (offset, count)
+        numbers.append((offset, offset + 8 * count))
+        offset += 8 * count
+    if not 0 <= len(raw) - offset < 8:              # the end, give or take the padding
+        return None
+    return {'stamp': 4, 'arrays': arrays, 'numbers': numbers}
+
+
+def _same_layout(rows: np.ndarray, numbers: List[Tuple[int, int]]) -> bool:
+    """Return True if every row equals the first outside the ``numbers`` byte ranges."""
+    fixed = np.ones(rows.shape[1], dtype=bool)
+    for start, stop in numbers:
+        fixed[start:stop] = False
+    columns = np.flatnonzero(fixed)
+    first = rows[0, columns]
+    for a in range(0, rows.shape[0], _CHUNK_ROWS):
+        if not np.array_equal(rows[a:a + _CHUNK_ROWS, columns],
+                              np.broadcast_to(first, (min(_CHUNK_ROWS, rows.shape[0] - a),
+                                                      columns.size))):
+            return False
+    return True
+
+
+def _float64_column(rows: np.ndarray, offset: int) -> np.ndarray:
+    return np.ascontiguousarray(rows[:, offset:offset + 8]).view('<f8').ravel().astype(float)
+
+
+def extract(raws: List[bytes], msgtype: str,
+            fieldpath: str) -> Optional[Tuple[Optional[np.ndarray], np.ndarray]]:
+    """
+    Return ``(stamps_ns or None, values)`` of ``fieldpath`` in every message, or None.
+
+    ``stamps_ns`` is ``header.stamp`` in integer nanoseconds (None for a type without a
+    header). None when the type, the field or the messages' layout is not one this fast
+    path can read exactly (see the module docstring); the caller then deserialises.
+    """
+    if not raws:
+        return None
+    lengths = set(map(len, raws))
+    if len(lengths) != 1:
+        return None
+    length = lengths.pop()
+    rows = np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), length)
+    if msgtype == 'std_msgs/msg/Float64':
+        if fieldpath != 'data' or length != 12 or raws[0][:2] != _CDR_LE:
+            return None
+        if not _same_layout(rows, [(4, 12)]):
+            return None
+        return None, _float64_column(rows, 4)
+    if msgtype != 'sensor_msgs/msg/JointState':
+        return None
+    match = _ARRAY_FIELD.match(fieldpath)
+    layout = joint_state_layout(raws[0])
+    if match is None or layout is None:
+        return None
+    offset, count = layout['arrays'][match.group(1)]
+    index = int(match.group(2))
+    if not -count <= index < count:
+        return None
+    if not _same_layout(rows, layout['numbers']):
+        return None
+    values = _float64_column(rows, offset + 8 * (index % count))
+    sec = np.ascontiguousarray(rows[:, 4:8]).view('<i4').ravel().astype(np.int64)
+    nanosec = np.ascontiguousarray(rows[:, 8:12]).view('<u4').ravel().astype(np.int64)
+    return sec * 1_000_000_000 + nanosec, values
