@@ -138,7 +138,7 @@ def test_rejects_update_that_would_overflow():
     ({'lam': 'one'}, 'lam must be a real number'),
     ({'p0': 0.0}, r'p0 must be in \(0, inf\]'),
     ({'p0': [1.0, 2.0]}, 'p0 must have length 6'),
-    ({'p0': [1.0, 1.0, 1.0, 1.0, 1.0, -1.0]}, 'p0 must be all > 0'),
+    ({'p0': [1.0, 1.0, 1.0, 1.0, 1.0, -1.0]}, r'p0 must be all in \(0, inf\]'),
     ({'theta0': [0.0] * 5}, 'theta0 must have length 6'),
     ({'theta0': [0.0] * 5 + [np.inf]}, 'theta0 must be finite'),
     ({'trace_max': -1.0}, 'trace_max must be in'),

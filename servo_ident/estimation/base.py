@@ -115,11 +115,15 @@ def check_vector(name: str, value, n: int, *, low: Optional[float] = None,
     return arr
 
 
-def _scalar_or_vector(name: str, value, n: int, *, low: float, low_open: bool):
-    """Return a float, or a float array of shape (n,), validated against ``low``."""
-    if isinstance(value, numbers.Real) and not isinstance(value, bool):
-        return check_float(name, value, low=low, low_open=low_open)
-    return check_vector(name, value, n, low=low, low_open=low_open)
+def _validated_common(name: str, value, n: int):
+    """Return a common option checked against ``COMMON_OPTIONS`` (a vector: length ``n``)."""
+    opt = next(o for o in COMMON_OPTIONS if o.name == name)
+    value = opt.validate(value)
+    if isinstance(value, list):
+        if len(value) != n:
+            raise ValueError(f'{name} must have length {n} (n_params), got {len(value)}')
+        return np.array(value)
+    return value
 
 
 def _plain(value):
@@ -193,13 +197,13 @@ class Estimator:
         n = structure.n_params
         self.structure = structure
         self._n = n
-        self._p0 = _scalar_or_vector('p0', p0, n, low=0.0, low_open=True)
+        self._p0 = _validated_common('p0', p0, n)
         self._theta0 = (np.zeros(n) if theta0 is None else check_vector('theta0', theta0, n))
         if trace_max is not None:
             if not self._bounded:
                 raise ValueError(f'trace_max does not apply to method {self.method!r} '
                                  '(it adapts no covariance)')
-            trace_max = check_float('trace_max', trace_max, low=0.0)
+            trace_max = _validated_common('trace_max', trace_max, n)
         self._trace_max = trace_max
         self._first_update = structure.first_update
         self._hist = ArxHistory(structure)
