@@ -131,13 +131,12 @@ def main(argv=None) -> int:
         write_bag(bag, bag_rows)
         print(f'(wrote {bag} in {time.perf_counter() - start:.0f} s)')
     identify = ['identify', '--order', '3', '--method', 'awrls', '--quiet']
+    csv_cmd = CLI + identify + [str(data), '--u', 'u', '--y', 'y']
+    bag_cmd = CLI + identify + [str(bag), '--u', U_TOPIC, '--y', Y_TOPIC]
     table = {
         'servo-ident --help': (CLI + ['--help'], None),
-        f'identify CSV, {rows:.3g} rows': (CLI + identify + [str(data), '--u', 'u',
-                                                              '--y', 'y'], rows),
-        f'identify bag, {bag_rows:.3g} samples': (CLI + identify + [str(bag), '--u', U_TOPIC,
-                                                                     '--y', Y_TOPIC],
-                                                  bag_rows),
+        f'identify CSV, {rows:.3g} rows': (csv_cmd, rows),
+        f'identify bag, {bag_rows:.3g} samples': (bag_cmd, bag_rows),
     }
     for node in NODES:
         table[f'import servo_ident.nodes.{node}'] = (
