@@ -12,8 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-
-"""The ``servo-ident`` command: offline ARX identification of recorded servo data.
+"""
+The ``servo-ident`` command: offline ARX identification of recorded servo data.
 
 Verbs:
 

@@ -12,7 +12,6 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-
 """
 ``servo-ident demo``: a thin delegate to :mod:`servo_ident.demo`.
 

@@ -12,7 +12,6 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-
 """``servo-ident identify``: one recursive estimator over a record."""
 
 from pathlib import Path

@@ -12,7 +12,6 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-
 """``servo-ident orders``: batch least-squares ARX fits of several orders compared."""
 
 from pathlib import Path

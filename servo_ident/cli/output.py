@@ -12,7 +12,6 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-
 """Output of the verbs: the estimates CSV writer, the progress bar, JSON and figures."""
 
 import csv

@@ -12,7 +12,6 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-
 """``servo-ident paper`` (alias ``report``): the seed paper's analysis into a directory."""
 
 from pathlib import Path

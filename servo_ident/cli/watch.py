@@ -12,7 +12,6 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-
 """``servo-ident watch``: the live terminal view (rclpy is imported only when it runs)."""
 
 from servo_ident import watch_view
