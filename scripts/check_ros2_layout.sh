@@ -16,6 +16,7 @@ lib=install/servo_ident/lib/servo_ident
 share=$(python -c "from ament_index_python.packages import get_package_share_directory as g; print(g('servo_ident'))")
 echo "ros2 layout: package share at ${share#"$root"/}"
 test -f "$share/package.xml"
+test -f "$share/launch/servo_ident.launch.py"
 "$lib/servo-ident" --help >/dev/null
 echo "ros2 layout: $lib/servo-ident --help ok"
 data="$root/../shared/data/hydraulic_actuator.csv"
