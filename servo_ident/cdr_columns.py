@@ -94,13 +94,12 @@ def _same_layout(rows: np.ndarray, numbers: List[Tuple[int, int]]) -> bool:
     fixed = np.ones(rows.shape[1], dtype=bool)
     for start, stop in numbers:
         fixed[start:stop] = False
-    columns = np.flatnonzero(fixed)
-    first = rows[0, columns]
-    for a in range(0, rows.shape[0], _CHUNK_ROWS):
-        if not np.array_equal(rows[a:a + _CHUNK_ROWS, columns],
-                              np.broadcast_to(first, (min(_CHUNK_ROWS, rows.shape[0] - a),
-                                                      columns.size))):
-            return False
+    edges = np.flatnonzero(np.diff(np.concatenate(([False], fixed, [False])).astype(np.int8)))
+    first = rows[0]
+    for start, stop in zip(edges[::2], edges[1::2]):      # contiguous layout ranges
+        for a in range(0, rows.shape[0], _CHUNK_ROWS):
+            if not (rows[a:a + _CHUNK_ROWS, start:stop] == first[start:stop]).all():
+                return False
     return True
 
 
