@@ -33,11 +33,9 @@ from servo_ident.estimation.batch import ENGINE_ENV, ENGINES
 from servo_ident.estimation.methods import estimator_options, option_owners
 from servo_ident.estimation.validation import DEFAULT_MAX_LAG, DEFAULT_THRESHOLD
 
-
 PROG = 'servo-ident'
-
-
 PAPER_METHODS = ('rls', 'wrls', 'awrls')
+"""The methods ``paper`` overlays by default."""
 
 
 class CliError(Exception):

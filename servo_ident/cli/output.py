@@ -26,11 +26,11 @@ import numpy as np
 
 from servo_ident.cli.options import CliError
 
-
 PROGRESS_MIN_SAMPLES = 20000
-
-
+"""Records at least this long get a progress bar (on a terminal, unless --quiet)."""
 FAST_WRITE_MIN_ROWS = 20000
+"""Estimates files at least this long are written by the compiled writer (unless
+--engine python)."""
 
 
 class Progress:
