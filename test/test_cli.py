@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The servo-ident command (issue 2, deliverables 5 and 6: bad input through the CLI)."""
+"""The servo-ident command, including bad input through the CLI (``docs/estimators.md``)."""
 
 import csv
 import json
@@ -21,6 +21,7 @@ import re
 import subprocess
 import sys
 
+from conftest import SHARED_DATA
 import numpy as np
 import pytest
 
@@ -29,7 +30,7 @@ from servo_ident.estimation import ArxStructure, make_estimator, run_batch
 from servo_ident.estimation.validation import arx_least_squares, validate_model
 from test_data_io import U_TOPIC, write_bag, Y_TOPIC
 
-DATA = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'hydraulic_actuator.csv'
+DATA = SHARED_DATA / 'hydraulic_actuator.csv'
 REFERENCE = [-1.627939, 0.482985, 0.204824, -0.676455, 0.577403]
 ID_ARGS = [str(DATA), '--u', 'u', '--y', 'p', '--na', '3', '--nb', '2', '--delay', '0']
 

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The MIAC node with a probe in place of plant and identifier.
+The MIAC node with a probe in place of plant and identifier (``docs/tuning.md``).
 
 One Context per test (the ``ros`` fixture), the shipped YAML plus overrides; the probe
 publishes joint states and stamped estimates on ``/servo/ident/model`` and reads the

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The common step API of the recursive ARX estimators (estimators.md section 6).
+The common step API of the recursive ARX estimators (docs/estimators.md section 6).
 
 :class:`Estimator` owns everything that is the same for all methods: the ARX history
 (section 1), the a-priori error, rejection of non-finite samples, freeze, reset, the trace
@@ -33,18 +33,28 @@ symmetrisation step. ``z' theta`` is always evaluated the same way (:meth:`_outp
 
 import math
 import numbers
-from typing import NamedTuple, Optional, Tuple
+from typing import Dict, NamedTuple, Optional, Tuple
 
 import numpy as np
 
 from servo_ident.estimation.regressor import ArxHistory, ArxStructure
+from servo_ident.options import Option
 
 STATE_VERSION = 1
+COMMON_OPTIONS = (
+    Option('p0', 1e6, 0.0, None, 'parameter^2', 'initial covariance P0 = p0 I (or one value '
+           'per parameter)', kind='real_or_vector'),
+    Option('trace_max', None, 0.0, None, 'parameter^2', 'bound on trace(P): P is scaled '
+           'down when it exceeds it (None: off; not for ngrad / window)'),
+)
+"""Options every estimator takes (``theta0``, the initial estimate, is a plain vector)."""
+REGISTRY: Dict[str, type] = {}
+"""Estimator classes by method name, filled as the method modules are imported."""
 _sum = np.add.reduce
 
 
 class Update(NamedTuple):
-    """Result of one accepted update (see EST_API.md)."""
+    """Result of one accepted update (``docs/estimators.md`` section 6)."""
 
     k: int
     """Index of the target sample in the accepted sample sequence."""
@@ -105,11 +115,15 @@ def check_vector(name: str, value, n: int, *, low: Optional[float] = None,
     return arr
 
 
-def _scalar_or_vector(name: str, value, n: int, *, low: float, low_open: bool):
-    """Return a float, or a float array of shape (n,), validated against ``low``."""
-    if isinstance(value, numbers.Real) and not isinstance(value, bool):
-        return check_float(name, value, low=low, low_open=low_open)
-    return check_vector(name, value, n, low=low, low_open=low_open)
+def _validated_common(name: str, value, n: int):
+    """Return a common option checked against ``COMMON_OPTIONS`` (a vector: length ``n``)."""
+    opt = next(o for o in COMMON_OPTIONS if o.name == name)
+    value = opt.validate(value)
+    if isinstance(value, list):
+        if len(value) != n:
+            raise ValueError(f'{name} must have length {n} (n_params), got {len(value)}')
+        return np.array(value)
+    return value
 
 
 def _plain(value):
@@ -165,8 +179,17 @@ class Estimator:
 
     method = ''
     """Method name as in ``METHODS``."""
+    OPTIONS: Tuple[Option, ...] = ()
+    """Method options, declared once per method module (``servo_ident.options``)."""
     _option_names: Tuple[str, ...] = ()
     _bounded = True     # trace_max applies (the method adapts a covariance)
+
+    def __init_subclass__(cls, **kwargs):
+        """Register a method class and derive its option names from ``OPTIONS``."""
+        super().__init_subclass__(**kwargs)
+        cls._option_names = tuple(opt.name for opt in cls.OPTIONS)
+        if cls.method and cls.__module__.startswith('servo_ident.estimation.'):
+            REGISTRY.setdefault(cls.method, cls)
 
     def __init__(self, structure: ArxStructure, *, p0=1e6, theta0=None, trace_max=None):
         if not isinstance(structure, ArxStructure):
@@ -174,13 +197,13 @@ class Estimator:
         n = structure.n_params
         self.structure = structure
         self._n = n
-        self._p0 = _scalar_or_vector('p0', p0, n, low=0.0, low_open=True)
+        self._p0 = _validated_common('p0', p0, n)
         self._theta0 = (np.zeros(n) if theta0 is None else check_vector('theta0', theta0, n))
         if trace_max is not None:
             if not self._bounded:
                 raise ValueError(f'trace_max does not apply to method {self.method!r} '
                                  '(it adapts no covariance)')
-            trace_max = check_float('trace_max', trace_max, low=0.0)
+            trace_max = _validated_common('trace_max', trace_max, n)
         self._trace_max = trace_max
         self._first_update = structure.first_update
         self._hist = ArxHistory(structure)
@@ -519,15 +542,32 @@ class Estimator:
     @classmethod
     def from_state(cls, state: dict) -> 'Estimator':
         """Build the estimator a :meth:`state_dict` describes and load it."""
-        from servo_ident.estimation.methods import make_estimator
         try:
             method = state['method']
             structure = ArxStructure(**state['structure'])
             options = dict(state['options'])
         except (KeyError, TypeError) as exc:
             raise ValueError(f'malformed estimator state: {exc!r}') from None
-        est = make_estimator(method, structure, **options)
+        est = build_estimator(method, structure, **options)
         if cls is not Estimator and not isinstance(est, cls):
             raise ValueError(f'state is for method {method!r}, not a {cls.__name__}')
         est.load_state(state)
         return est
+
+
+def build_estimator(method: str, structure: ArxStructure, **options) -> Estimator:
+    """
+    Return a new estimator of the registered ``method`` (see ``make_estimator``).
+
+    Raises ValueError for an unknown method or an option the method does not declare.
+    """
+    if method not in REGISTRY:
+        raise ValueError(f'unknown method {method!r} (choose from {", ".join(REGISTRY)})')
+    cls = REGISTRY[method]
+    common = {opt.name for opt in COMMON_OPTIONS} | {'theta0'}
+    unknown = sorted(set(options) - set(cls._option_names) - common)
+    if unknown:
+        valid = ', '.join(cls._option_names) or 'none'
+        raise ValueError(f'option {unknown[0]!r} does not apply to method {method!r} '
+                         f'(its options: {valid})')
+    return cls(structure, **options)
