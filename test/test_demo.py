@@ -13,8 +13,7 @@
 # limitations under the License.
 
 """
-The closed loop: plant + identifier + MIAC in lockstep, through the cores and the nodes
-(``docs/design.md``, main job).
+The closed loop in lockstep, through the cores and the nodes (``docs/design.md``, main job).
 
 Nothing here is paced by wall time. The cores runner (no ROS) carries the long scenario; the
 nodes in one process must reproduce it bit for bit, and so must a second run of the same
