@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Loop analysis of a design on an identified ARX model, with python-control (tuning.md).
+Loop analysis of a design on an identified ARX model, with python-control (docs/tuning.md).
 
 The identified model ``G(z) = z^-d B(z^-1) / A(z^-1)`` (docs/estimators.md section 1) and a
 design ``C(z) = Q(z^-1) / ((1 - z^-1) R~(z^-1))`` (``servo_ident.control.design``) become

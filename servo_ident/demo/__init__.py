@@ -21,7 +21,7 @@ The closed-loop demo: plant + identifier + MIAC, then the same scenario with a f
 Both runs use ``config/demo.yaml`` (one section per node) with the plant in lockstep:
 
 1. **MIAC**: the position follows the paper's sine around mid-stroke with a small PRBS
-   dither on the command; at ``change_time`` the plant changes inside plant.md's ranges
+   dither on the command; at ``change_time`` the plant changes inside the ranges of docs/plant.md
    (default ``pressure_drop``: load mass 100 -> 300 kg and supply 10 -> 4 MPa).
 2. **Fixed PID**: the same rule and design targets applied once to the model the identifier
    had at the end of the nominal phase of run 1 (``tuning: model``), then frozen; the same

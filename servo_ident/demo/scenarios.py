@@ -34,7 +34,7 @@ def _default_params() -> Path:
 
 DEFAULT_PARAMS = _default_params()
 
-#: Plant changes at ``change_time`` (PlantParams fields), all inside plant.md's ranges.
+#: Plant changes at ``change_time`` (PlantParams fields), all inside the ranges of docs/plant.md.
 SCENARIOS = {
     'pressure_drop': {'mass': 300.0, 'supply_pressure': 4e6},
     'pressure_rise': {'mass': 300.0, 'supply_pressure': 20e6},

@@ -15,7 +15,7 @@
 """
 What the servo_ident nodes share: QoS profiles, parameter specs, stamps, diagnostics, main().
 
-Nodes are thin adapters (design.md): they declare parameters from :class:`ParamSpec` lists,
+Nodes are thin adapters (docs/design.md): they declare parameters from :class:`ParamSpec` lists,
 validate them in an on-set callback that returns a reason, convert messages at the boundary
 and delegate every computation to the ROS-free algorithm packages.
 """

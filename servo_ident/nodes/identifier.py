@@ -64,7 +64,7 @@ SPECS = (
     Spec('na', 0, 'Number of a coefficients (output lags); 0 = use order.', 0, 20),
     Spec('nb', 0, 'Number of b coefficients (input lags); 0 = use order.', 0, 20),
     Spec('delay', 0, 'Extra input delay d in samples, on top of the one of b1 z^-1.', 0, 100),
-    Spec('method', 'awrls', 'Recursive estimator (estimators.md): rls = constant '
+    Spec('method', 'awrls', 'Recursive estimator (docs/estimators.md): rls = constant '
          "forgetting, wrls = the paper's time-varying factor, awrls = adaptive directional "
          "forgetting (the paper's AWRLS), kalman = random-walk Kalman filter, ngrad = "
          'normalised gradient, window = fixed-window least squares.', choices=METHODS),

@@ -61,7 +61,7 @@ SPECS = (
          'the identified model every cycle, through the supervisor; model = the rule '
          'applied once to model_theta, then frozen (the fixed-PID baseline); manual = kp, '
          'ki, kd.', choices=TUNINGS),
-    Spec('rule', 'pole_placement', 'Tuning rule (tuning.md).', choices=tuple(RULES)),
+    Spec('rule', 'pole_placement', 'Tuning rule (docs/tuning.md).', choices=tuple(RULES)),
     common.TypedArraySpec('model_theta', [], 'tuning = model: the model [a1..a_na, b1..b_nb] '
                           'the rule is applied to once; empty = none.', check=_numbers),
     Spec('na', 3, 'Number of a coefficients of the identified model (model_theta; the '
