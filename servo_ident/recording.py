@@ -59,18 +59,6 @@ def record_option(what: str) -> Option:
                   'empty = off.', kind='text')
 
 
-def record_spec(what: str):
-    """
-    Return the read-only ``record`` ParamSpec of a node that records ``what``.
-
-    Kept for the nodes until they build the spec themselves from :func:`record_option`;
-    the import is local so that this module does not depend on the ROS node layer.
-    """
-    from servo_ident.nodes.common import ParamSpec
-    opt = record_option(what)
-    return ParamSpec(opt.name, opt.default, opt.doc, read_only=True)
-
-
 def msgtype_of(msg_class: Any) -> str:
     """Return the ROS 2 type name of an rclpy message class (``sensor_msgs/msg/JointState``)."""
     return f'{msg_class.__module__.split(".")[0]}/msg/{msg_class.__name__}'

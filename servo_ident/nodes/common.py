@@ -484,3 +484,9 @@ def coerce_typed_arrays(typed: Mapping[str, 'TypedArraySpec'],
 _ARRAY_TYPES = (Parameter.Type.BOOL_ARRAY, Parameter.Type.BYTE_ARRAY,
                 Parameter.Type.INTEGER_ARRAY, Parameter.Type.DOUBLE_ARRAY,
                 Parameter.Type.STRING_ARRAY)
+
+
+def spec_from_option(opt, read_only: bool = False) -> ParamSpec:
+    """Return the ParamSpec of a ROS-free :class:`~servo_ident.options.Option`."""
+    return ParamSpec(opt.name, opt.default, opt.doc, opt.low, opt.high, opt.choices,
+                     read_only=read_only)

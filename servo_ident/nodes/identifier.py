@@ -127,7 +127,8 @@ SPECS = (
     Spec('diagnostics_period', 0.5, 'Seconds of sample time between /diagnostics messages '
          '(and refreshes of excitation and white_fraction on /servo/ident/model).',
          0.001, 3600.0),
-    recording.record_spec('theta, lambda, error and /diagnostics'),
+    common.spec_from_option(recording.record_option(
+        'theta, lambda, error and /diagnostics'), read_only=True),
 )
 
 assert {s.name for s in SPECS} - {'record'} == set(DEFAULTS), 'SPECS and the core disagree'

@@ -174,5 +174,6 @@ SPECS = (
          'a wall second while no samples come).', 0.001, 3600.0),
     Spec('cost_window', 1000, 'Cycles in the cost statistics on /diagnostics.',
          1, 1_000_000),
-    recording.record_spec('command, reference, gains, state and /diagnostics'),
+    common.spec_from_option(recording.record_option(
+        'command, reference, gains, state and /diagnostics'), read_only=True),
 )

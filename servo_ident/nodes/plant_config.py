@@ -89,7 +89,8 @@ NODE_SPECS = (
          'samples reach this fraction of the window.', 1e-6, 1.0),
     Spec('health_error_fraction', 0.1, 'Health: /diagnostics is ERROR once late or skipped '
          'samples reach this fraction of the window (>= health_warn_fraction).', 1e-6, 1.0),
-    recording.record_spec('joint_states, applied_command, the pressures and /diagnostics'),
+    common.spec_from_option(recording.record_option(
+        'joint_states, applied_command, the pressures and /diagnostics'), read_only=True),
 )
 PLANT_SPECS = _plant_specs()
 SPECS = NODE_SPECS + PLANT_SPECS
