@@ -115,6 +115,8 @@ class Design:
         The per-cycle constructor: ``q`` and ``r`` are tuples of finite Python floats with
         ``r[0] == 1.0``, ``T0`` is a float > 0, ``poles`` a tuple of Python complex; the
         caller guarantees it (the regular constructor checks and converts every field).
+        A ``MappingProxyType`` of targets is kept as it is (the caller keeps its dict
+        unchanged); any other mapping is copied.
         """
         design = cls.__new__(cls)
         set_ = object.__setattr__
@@ -122,7 +124,8 @@ class Design:
         set_(design, 'q', q)
         set_(design, 'r', r)
         set_(design, 'T0', T0)
-        set_(design, 'targets', _frozen_mapping(targets))
+        set_(design, 'targets', targets if type(targets) is MappingProxyType
+             else _frozen_mapping(targets))
         set_(design, 'poles', poles)
         set_(design, 'note', note)
         return design

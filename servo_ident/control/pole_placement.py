@@ -53,6 +53,14 @@ controller's gain vanishes at the Nyquist frequency, ``R~`` grows by one degree 
 pole goes to the origin. On the cylinder it cuts the noise gain from position to command
 about 2.5 times for about 15 % of the gain margin.
 
+Two implementations of the same equations: :func:`reference_pole_placement` in numpy and
+LAPACK, and :func:`servo_ident.control.cycle_kernels.pole_place` in compiled float loops for
+the exact design without explicit ``poles`` or ``nyquist_zero`` on ``na, nb <= 3``, ``d <= 4``
+(gains equal to about 1e-13 relative; test_supervision_fast.py). :func:`pole_placement`
+takes the kernel where it applies and the reference elsewhere, and for every refusal (the
+reference words the reason), so the rule and the supervisor's per-cycle design agree bit for
+bit.
+
 Refusals (:class:`DesignRejected`): ``A (1 - z^-1)`` and ``z^-d B`` nearly share a root (the
 Sylvester matrix is then singular: a common factor can be neither moved nor placed), or the
 column-scaled Sylvester matrix has a condition number above ``cond_max``.
@@ -61,11 +69,14 @@ column-scaled Sylvester matrix has a condition number above ``cond_max``.
 import cmath
 from functools import lru_cache
 import math
-from typing import Optional, Sequence
+from types import MappingProxyType
+from typing import Mapping, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 from scipy.linalg.lapack import dgesdd, dgesv
 
+from servo_ident.compiled import HAVE_NUMBA
+from servo_ident.control import cycle_kernels as ck
 from servo_ident.control.design import Design, DesignRejected
 from servo_ident.control.model import ArxModel
 from servo_ident.control.polynomials import poly_roots
@@ -245,6 +256,101 @@ def _checked_targets(omega, zeta, resonance_zeta, structure, nyquist_zero, cond_
     return omega, zeta, resonance_zeta, cond_max, common_factor_tol
 
 
+def checked_targets(*, omega: float = DEFAULT_OMEGA, zeta: float = DEFAULT_ZETA,
+                    resonance_zeta: Optional[float] = DEFAULT_RESONANCE_ZETA,
+                    poles: Optional[Sequence[complex]] = None, structure: str = 'minimal',
+                    nyquist_zero: bool = False, cond_max: float = DEFAULT_COND_MAX,
+                    common_factor_tol: float = DEFAULT_COMMON_FACTOR_TOL) -> dict:
+    """
+    Return the targets of :func:`pole_placement` validated, with the defaults filled in.
+
+    ``poles`` is passed through unchecked (None or the explicit list). ValueError as
+    :func:`pole_placement` raises it.
+    """
+    omega, zeta, resonance_zeta, cond_max, common_factor_tol = _checked_targets(
+        omega, zeta, resonance_zeta, structure, nyquist_zero, cond_max, common_factor_tol)
+    return {'omega': omega, 'zeta': zeta, 'resonance_zeta': resonance_zeta, 'poles': poles,
+            'structure': structure, 'nyquist_zero': nyquist_zero, 'cond_max': cond_max,
+            'common_factor_tol': common_factor_tol}
+
+
+def dominant_pair(omega: float, zeta: float, T0: float):
+    """Return the read-only ``([1, d1, d2], roots)`` of the dominant pair (cached)."""
+    return _dominant_pair(omega, zeta, T0)
+
+
+class KernelSetup(NamedTuple):
+    """The exact design packed for :func:`~servo_ident.control.cycle_kernels.pole_place`."""
+
+    cfg: np.ndarray
+    targets: Mapping
+    dominant_roots: Tuple[complex, ...]
+
+
+@lru_cache(maxsize=64)
+def _kernel_setup(na, nb, d, T0, omega, zeta, resonance_zeta, structure, nyquist_zero,
+                  cond_max, common_factor_tol, max_rel_change) -> Optional[KernelSetup]:
+    pid_is_minimal = nb + d - 1 <= 1 and na <= 2
+    if not HAVE_NUMBA or na > ck.MAX_NA or nb > ck.MAX_NB or d > ck.MAX_D or nyquist_zero \
+            or (structure == 'pid' and not pid_is_minimal):
+        return None
+    poly, roots = _dominant_pair(omega, zeta, T0)
+    cfg = np.zeros(ck.C_SIZE)
+    cfg[[ck.C_NA, ck.C_NB, ck.C_D, ck.C_T0, ck.C_OMEGA]] = na, nb, d, T0, omega
+    cfg[ck.C_RES_ZETA] = math.nan if resonance_zeta is None else resonance_zeta
+    cfg[ck.C_D1], cfg[ck.C_D2] = poly[1], poly[2]
+    cfg[ck.C_CF_TOL] = common_factor_tol
+    cfg[ck.C_COND_MAX] = cond_max
+    cfg[ck.C_PID] = structure == 'pid'
+    cfg[ck.C_MAX_REL] = max_rel_change
+    targets = MappingProxyType({'omega': omega, 'zeta': zeta, 'resonance_zeta': resonance_zeta,
+                                'structure': structure, 'nyquist_zero': nyquist_zero})
+    return KernelSetup(cfg, targets, tuple(roots.tolist()))
+
+
+def kernel_setup(na: int, nb: int, d: int, T0: float, targets,
+                 max_rel_change: float = math.inf) -> Optional[KernelSetup]:
+    """
+    Return the kernel's packing of the rule with ``targets`` (None: not the kernel's case).
+
+    ``max_rel_change`` is the supervisor's rate limit (the kernel also computes the
+    rate-limited step). ValueError for invalid targets, as :func:`pole_placement`.
+    """
+    t = checked_targets(**targets)
+    if t['poles'] is not None:
+        return None
+    return _kernel_setup(na, nb, d, float(T0), t['omega'], t['zeta'], t['resonance_zeta'],
+                         t['structure'], t['nyquist_zero'], t['cond_max'],
+                         t['common_factor_tol'], float(max_rel_change))
+
+
+def kernel_design(setup: KernelSetup, T0: float, out: np.ndarray) -> Tuple[Design, np.ndarray]:
+    """
+    Return the design the kernel left in ``out`` and its packed ``[nq, nr, q.., r~..]``.
+
+    The fields as :func:`reference_pole_placement` builds them: the placed poles (the
+    dominant pair, the kept resonance pair, the rest at the origin), the note on a dropped
+    resonance pair.
+    """
+    head = out[:ck.O_LIMITED].tolist()
+    nq, nr = int(head[ck.O_CAND]), int(head[ck.O_CAND + 1])
+    q0 = ck.O_CAND + 2
+    r0 = q0 + nq
+    placed = setup.dominant_roots
+    if head[ck.O_KEPT]:
+        re1, im1, re2, im2 = head[ck.O_RESONANCE:ck.O_RESONANCE + 4]
+        placed = placed + (complex(re1, im1), complex(re2, im2))
+    placed = placed + (0j,) * (int(head[ck.O_NPLACE]) - len(placed))
+    dropped = int(head[ck.O_DROPPED])
+    note = f'{dropped} resonance pair(s) did not fit and went to the origin' if dropped else ''
+    return (Design.unchecked(RULE, tuple(head[q0:r0]), tuple(head[r0:r0 + nr]), T0,
+                             setup.targets, placed, note),
+            out[ck.O_CAND:r0 + nr].copy())
+
+
+_NO_CONTROLLER = np.array([1.0, 1.0, 0.0, 1.0])     # q = (0,), r = (1,): no rate limit asked
+
+
 def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float = DEFAULT_ZETA,
                    resonance_zeta: Optional[float] = DEFAULT_RESONANCE_ZETA,
                    poles: Optional[Sequence[complex]] = None, structure: str = 'minimal',
@@ -252,6 +358,32 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
                    common_factor_tol: float = DEFAULT_COMMON_FACTOR_TOL) -> Design:
     """
     Return the pole-placement design (module docstring) for ``model``.
+
+    Parameters and exceptions as :func:`reference_pole_placement`, which it calls where
+    the compiled kernel does not apply or refuses.
+    """
+    targets = {'omega': omega, 'zeta': zeta, 'resonance_zeta': resonance_zeta, 'poles': poles,
+               'structure': structure, 'nyquist_zero': nyquist_zero, 'cond_max': cond_max,
+               'common_factor_tol': common_factor_tol}
+    setup = kernel_setup(model.na, model.nb, model.d, model.T0, targets)
+    if setup is not None:
+        w, out = ck.scratch(), np.zeros(ck.OUT_SIZE)
+        T0 = float(model.T0)
+        if ck.analyse(model.theta.copy(), model.na, model.nb, model.d, T0, w) and \
+                ck.pole_place(w, setup.cfg, _NO_CONTROLLER, out) == ck.DESIGN_OK:
+            return kernel_design(setup, T0, out)[0]
+    return reference_pole_placement(model, **targets)
+
+
+def reference_pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA,
+                             zeta: float = DEFAULT_ZETA,
+                             resonance_zeta: Optional[float] = DEFAULT_RESONANCE_ZETA,
+                             poles: Optional[Sequence[complex]] = None,
+                             structure: str = 'minimal', nyquist_zero: bool = False,
+                             cond_max: float = DEFAULT_COND_MAX,
+                             common_factor_tol: float = DEFAULT_COMMON_FACTOR_TOL) -> Design:
+    """
+    Return the pole-placement design (module docstring) for ``model``: numpy and LAPACK.
 
     Parameters
     ----------

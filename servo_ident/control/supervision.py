@@ -51,10 +51,14 @@ from typing import Mapping, Optional, Tuple
 
 import numpy as np
 
+from servo_ident.compiled import HAVE_NUMBA
+from servo_ident.control import cycle_kernels as ck
 from servo_ident.control.closed_loop import spectral_radius
 from servo_ident.control.design import Design, DesignRejected
 from servo_ident.control.model import ArxModel
 from servo_ident.control.pid_forms import delta_list
+from servo_ident.control.pole_placement import (kernel_design, kernel_setup,
+                                                reference_pole_placement, RULE as PP_RULE)
 from servo_ident.control.tuning import check_targets, DEFAULT_RULE, RULES
 from servo_ident.estimation.base import check_float
 from servo_ident.estimation.regressor import ArxStructure
@@ -251,6 +255,190 @@ def blend(current: Design, candidate: Design, alpha: float) -> Design:
                   candidate.targets, (), f'{alpha:.3g} of the step from the running gains')
 
 
+class _ModelCycle:
+    """This cycle's model on the reference path: :class:`ArxModel`, the rules, numpy."""
+
+    __slots__ = ('model',)
+
+    def __init__(self, model: ArxModel) -> None:
+        self.model = model
+
+    @property
+    def b_at_one(self) -> float:
+        return self.model.b_at_one
+
+    @property
+    def b_scale(self) -> float:
+        return sum(map(abs, self.model.b.tolist()))  # a few coefficients: no numpy overhead
+
+    @property
+    def integrating_measure(self) -> float:
+        return self.model.integrating_measure
+
+    def common_factor_distance(self) -> float:
+        return self.model.common_factor_distance()
+
+    def radius(self, design: Design) -> float:
+        return spectral_radius(self.model, design)
+
+    def design(self, rule: str, targets: Mapping, current: Design) -> Design:
+        rule_fn = reference_pole_placement if rule == PP_RULE else RULES[rule]
+        return rule_fn(self.model, **targets)   # rule, targets checked in config
+
+    def rate_limit(self, current: Design, candidate: Design, max_rel_change: float):
+        """Return ``(alpha, limited, limited_radius)`` (no limited controller for alpha 1)."""
+        alpha = step_fraction(current, candidate, max_rel_change)
+        if alpha < 1.0:
+            limited = blend(current, candidate, alpha)
+            return alpha, limited, self.radius(limited)
+        return alpha, None, math.nan
+
+
+class _Compiled:
+    """
+    The supervisor's state for :mod:`~servo_ident.control.cycle_kernels`.
+
+    The scratch and result arrays, the packed configuration of the exact pole-placement
+    design (None when the rule or its targets are not the kernel's), and the packed
+    coefficients ``[nq, nr, q.., r~..]`` of the last few controllers, by identity.
+    """
+
+    __slots__ = ('w', 'out', 'no_cfg', 'config', 'setup_', 'packs')
+
+    def __init__(self) -> None:
+        self.w = ck.scratch()
+        self.out = np.zeros(ck.OUT_SIZE)
+        self.no_cfg = np.zeros(ck.C_SIZE)
+        self.config = None
+        self.setup_ = None
+        self.packs = {}
+
+    def setup(self, structure: ArxStructure, T0: float, config: SupervisorConfig) -> None:
+        """Pack ``config`` for the design kernel when it is the kernel's rule (cached)."""
+        if config is self.config:
+            return
+        self.config = config
+        self.setup_ = None
+        if config.rule == PP_RULE:
+            try:
+                self.setup_ = kernel_setup(structure.na, structure.nb, structure.d, T0,
+                                           config.targets, config.max_rel_change)
+            except ValueError:               # raised by the rule, in its place
+                pass
+
+    def entry(self, design: Design) -> Optional[list]:
+        """
+        Return ``[design, packed, hint]`` of ``design``, None if too long for the kernels.
+
+        ``packed`` is ``[nq, nr, q.., r~..]``, ``hint`` its last radius (0: none yet).
+        """
+        entry = self.packs.get(id(design))
+        if entry is not None and entry[0] is design:
+            return entry
+        nq, nr = len(design.q), len(design.r)
+        if nq > ck.MAX_COEFFS or nr > ck.MAX_COEFFS:
+            return None
+        return self.remember(design, np.array((nq, nr) + design.q + design.r), 0.0)
+
+    def remember(self, design: Design, packed: np.ndarray, hint: float) -> list:
+        """Keep the packed coefficients of ``design`` and its radius."""
+        if len(self.packs) >= 8:
+            self.packs.clear()
+        entry = self.packs[id(design)] = [design, packed, hint]
+        return entry
+
+
+_WARM = []
+
+
+def _warm_up() -> None:
+    """Compile (or load) the kernels once per process, before the first control cycle."""
+    if _WARM:
+        return
+    sup = Supervisor(ArxStructure(3, 3, 0), 1e-3, Design.from_gains(1.0, 0.0, 0.0, 1e-3),
+                     SupervisorConfig(trust_cycles=1), _warm=False)
+    sup.step([-2.8, 2.6, -0.8, 1e-4, 4e-4, 1e-4], Health(excitation=1.0, trace_p=1.0))
+    _WARM.append(True)
+
+
+class _CompiledCycle:
+    """This cycle's model on the compiled path (same interface as :class:`_ModelCycle`)."""
+
+    __slots__ = ('fast', 'structure', 'T0', 'theta', '_model', 'candidate', 'limited',
+                 'designed_from', 'b_at_one', 'b_scale', 'integrating_measure', '_distance')
+
+    def __init__(self, fast: _Compiled, structure: ArxStructure, T0: float,
+                 theta: np.ndarray, designed_from: Optional[Design]) -> None:
+        self.fast = fast
+        self.structure = structure
+        self.T0 = T0
+        self.theta = theta
+        self._model = None
+        self.candidate = None
+        self.limited = None
+        self.designed_from = designed_from
+        self.b_at_one, self.b_scale, self._distance, _, self.integrating_measure = \
+            fast.w[ck.W_B1:ck.W_MEASURE + 1].tolist()
+
+    @property
+    def model(self) -> ArxModel:
+        """Return the ArxModel of ``theta`` (built only for a path the kernels leave out)."""
+        if self._model is None:
+            self._model = ArxModel.from_structure(self.structure, self.T0, self.theta)
+        return self._model
+
+    def common_factor_distance(self) -> float:
+        return self._distance
+
+    def radius(self, design: Design) -> float:
+        out = self.fast.out
+        if design is self.candidate:
+            return float(out[ck.O_RADIUS])
+        if design is self.limited:
+            return float(out[ck.O_LIMITED_RADIUS])
+        entry = self.fast.entry(design)
+        if entry is None:
+            return spectral_radius(self.model, design)
+        s = self.structure
+        entry[2] = radius = ck.radius(self.fast.w, s.na, s.nb, s.d, entry[1], entry[2])
+        return radius
+
+    def design(self, rule: str, targets: Mapping, current: Design) -> Design:
+        fast = self.fast
+        setup = fast.setup_
+        if current is not self.designed_from:
+            entry = fast.entry(current) if setup is not None else None
+            if entry is None or \
+                    ck.pole_place(fast.w, setup.cfg, entry[1], fast.out) != ck.DESIGN_OK:
+                return RULES[rule](self.model, **targets)
+        candidate, packed = kernel_design(setup, float(self.T0), fast.out)
+        fast.remember(candidate, packed, float(fast.out[ck.O_RADIUS]))
+        self.candidate = candidate
+        return candidate
+
+    def rate_limit(self, current: Design, candidate: Design, max_rel_change: float):
+        """Return ``(alpha, limited, limited_radius)`` (no limited controller for alpha 1)."""
+        if candidate is not self.candidate:
+            alpha = step_fraction(current, candidate, max_rel_change)
+            if alpha < 1.0:
+                limited = blend(current, candidate, alpha)
+                return alpha, limited, self.radius(limited)
+            return alpha, None, math.nan
+        out = self.fast.out
+        alpha = float(out[ck.O_ALPHA])
+        if not alpha < 1.0:
+            return alpha, None, math.nan
+        nq, nr = int(out[ck.O_LIMITED]), int(out[ck.O_LIMITED + 1])
+        packed = out[ck.O_LIMITED:ck.O_LIMITED + 2 + nq + nr].copy()
+        coeffs = packed.tolist()
+        limited = Design.unchecked(candidate.rule, tuple(coeffs[2:2 + nq]),
+                                   tuple(coeffs[2 + nq:]), candidate.T0, candidate.targets,
+                                   (), f'{alpha:.3g} of the step from the running gains')
+        self.fast.remember(limited, packed, float(out[ck.O_LIMITED_RADIUS]))
+        self.limited = limited
+        return alpha, limited, float(out[ck.O_LIMITED_RADIUS])
+
+
 class Supervisor:
     """
     Decide every cycle which controller runs (module docstring).
@@ -279,7 +467,8 @@ class Supervisor:
     """
 
     def __init__(self, structure: ArxStructure, T0: float, safe: Design,
-                 config: SupervisorConfig = SupervisorConfig()) -> None:
+                 config: SupervisorConfig = SupervisorConfig(), *, compiled: bool = True,
+                 _warm: bool = True) -> None:
         if not isinstance(structure, ArxStructure):
             raise ValueError(f'structure must be an ArxStructure, got {structure!r}')
         if not isinstance(config, SupervisorConfig):
@@ -289,7 +478,17 @@ class Supervisor:
         self._source = 'safe'
         self.safe = safe
         self.config = config
+        s = structure
+        self._fast = (_Compiled() if compiled and HAVE_NUMBA and s.na <= ck.MAX_NA
+                      and s.nb <= ck.MAX_NB and s.d <= ck.MAX_D else None)
+        if self._fast is not None and _warm:
+            _warm_up()
         self.reset()
+
+    @property
+    def compiled(self) -> bool:
+        """Return True when the cycle runs on :mod:`~servo_ident.control.cycle_kernels`."""
+        return self._fast is not None
 
     @property
     def safe(self) -> Design:
@@ -347,6 +546,35 @@ class Supervisor:
         except ValueError as exc:
             return None, f'unusable theta: {exc}'
 
+    def _cycle(self, theta):
+        """Return ``(cycle, '')`` for a usable ``theta``, else ``(None, reason)``."""
+        fast = self._fast
+        if fast is not None and theta is not None:
+            try:
+                th = np.asarray(theta, dtype=np.float64)
+            except (TypeError, ValueError):
+                th = None
+            s = self.structure
+            if th is not None and th.ndim == 1 and th.size == s.na + s.nb:
+                fast.setup(s, self.T0, self.config)
+                setup = fast.setup_
+                # the design speculatively, with the model, once it may be needed: one call
+                entry = None
+                if setup is not None and (self._trusted
+                                          or self._streak + 1 >= self.config.trust_cycles):
+                    entry = fast.entry(self._current)
+                if entry is None:
+                    status = ck.cycle(th, s.na, s.nb, s.d, self.T0, fast.w, fast.no_cfg,
+                                      fast.no_cfg, fast.out, False)
+                else:
+                    status = ck.cycle(th, s.na, s.nb, s.d, self.T0, fast.w, setup.cfg,
+                                      entry[1], fast.out, True)
+                if status != ck.CYCLE_UNUSABLE:
+                    return _CompiledCycle(fast, s, self.T0, th, self._current
+                                          if status == ck.CYCLE_DESIGNED else None), ''
+        model, reason = self._model(theta)
+        return (None, reason) if model is None else (_ModelCycle(model), '')
+
     def _health_reason(self, h: Health) -> str:
         c = self.config
         if not isinstance(h, Health):
@@ -363,10 +591,10 @@ class Supervisor:
             return 'estimator unhealthy: residuals not white'
         return ''
 
-    def _model_reason(self, m: ArxModel, integrating: bool) -> str:
+    def _model_reason(self, m, integrating: bool) -> str:
         c = self.config
         b1 = m.b_at_one
-        scale = sum(map(abs, m.b.tolist()))  # a few coefficients: no numpy call overhead
+        scale = m.b_scale
         if not abs(b1) > c.zero_gain_tol * scale or scale == 0.0:
             return f'zero steady-state gain: B(1) = {b1:.3g}'
         if self._sign is not None and math.copysign(1, b1) != self._sign:
@@ -395,17 +623,16 @@ class Supervisor:
         self.last_decision = d
         return d
 
-    def _hold(self, reason: str, model: Optional[ArxModel] = None, candidate=None,
-              integrating=None) -> Decision:
+    def _hold(self, reason: str, model=None, candidate=None, integrating=None) -> Decision:
         """Keep the running controller; fall back to the safe one if predicted unstable."""
         current = self._current
         source = 'safe' if self._source == 'safe' else 'held'
         if model is None:
             return self._decide(current, source, False, reason, candidate=candidate,
                                 integrating=integrating)
-        radius = spectral_radius(model, current)
+        radius = model.radius(current)
         if source == 'held' and not radius <= self.config.radius:
-            safe_radius = spectral_radius(model, self.safe)
+            safe_radius = model.radius(self.safe)
             if safe_radius <= self.config.radius:
                 reason += (f'; held gains predicted outside the radius ({radius:.4f}), '
                            'falling back to the safe gains')
@@ -424,7 +651,7 @@ class Supervisor:
         estimate exists yet.
         """
         c = self.config
-        model, reason = self._model(theta)
+        model, reason = self._cycle(theta)
         if model is None:
             self._streak = 0
             return self._hold(f'rejected: {reason}')
@@ -432,7 +659,7 @@ class Supervisor:
         if reason:
             self._streak = 0
             return self._hold(f'rejected: {reason}')
-        integrating = model.is_integrating(c.integrating_tol)
+        integrating = model.integrating_measure <= c.integrating_tol
         reason = self._model_reason(model, integrating)
         if reason:
             self._streak = 0
@@ -443,25 +670,24 @@ class Supervisor:
                 return self._decide(self.safe, 'safe', False,
                                     f'safe gains: model not trusted yet ({self._streak}/'
                                     f'{c.trust_cycles} healthy cycles)',
-                                    radius=spectral_radius(model, self.safe),
+                                    radius=model.radius(self.safe),
                                     integrating=integrating)
             self._trusted = True
             if self._sign is None:
                 self._sign = int(math.copysign(1, model.b_at_one))
         try:
-            candidate = RULES[c.rule](model, **c.targets)   # rule, targets checked in config
+            candidate = model.design(c.rule, c.targets, self._current)
         except DesignRejected as exc:
             return self._hold(f'rejected: {exc}', model, integrating=integrating)
-        cand_radius = spectral_radius(model, candidate)
+        cand_radius = model.radius(candidate)
         if not cand_radius <= c.radius:
             return self._hold(f'rejected: {c.rule} candidate predicted closed-loop pole '
                               f'radius {cand_radius:.4f} > {c.radius:g}', model, candidate,
                               integrating)
-        alpha = step_fraction(self._current, candidate, c.max_rel_change)
+        alpha, limited, limited_radius = model.rate_limit(self._current, candidate,
+                                                          c.max_rel_change)
         applied, radius, reason = candidate, cand_radius, 'accepted'
         if alpha < 1.0:
-            limited = blend(self._current, candidate, alpha)
-            limited_radius = spectral_radius(model, limited)
             if limited_radius <= c.radius:
                 applied, radius = limited, limited_radius
                 reason = f'accepted: rate-limited to {100 * alpha:.3g} % of the step'
