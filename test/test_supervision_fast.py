@@ -130,7 +130,7 @@ def radius_tolerance(structure: ArxStructure, theta, design: Design) -> float:
 
 
 def masked(reason: str) -> str:
-    """Return the reason with its digits masked (numbers formatted from a loose radius)."""
+    """Return the reason with every digit replaced by #: for numbers of a loose radius."""
     return re.sub(r'[0-9]', '#', reason)
 
 
