@@ -15,21 +15,32 @@
 """
 Per-cycle cost of the MIAC's control path and the closed-loop lockstep rate (issue 5).
 
-Run: ``.venv/bin/python bench/bench_miac.py [--seconds 3] [--processes]``.
+Run: ``.venv/bin/python bench/bench_miac.py [--seconds 3] [--processes] [--cycles 20000]
+[--json FILE] [--no-lockstep]``.
 
 1. ``control path``: the thetas and positions of a short closed-loop run are replayed through
    a fresh ``miac`` node's callbacks, called directly (no executor): the node's own per-cycle
    measurement of retune + guard + PID (the ``cost_us`` of ``/servo/miac/state``), the
    supervisor step alone, the PID step alone, and the whole joint-state callback including
    the four publishes. Percentiles in microseconds against the 1000 us sample period.
-2. ``lockstep``: plant + identifier + MIAC closed in lockstep for ``--seconds`` of simulated
+2. ``supervisor step``: the per-cycle redesign alone (health, model checks, the rule, the
+   closed-loop guard, the rate limit and its re-guard), ``Supervisor.step`` of a fresh
+   supervisor with the node's configuration over ``--cycles`` cycles of the recorded run's
+   thetas (held between identifier updates, replayed from the start when they run out),
+   compiled (the default) and, on fewer cycles, the reference path; beside every step one
+   ``numpy.linalg.eigvals`` of a 5x5 matrix is timed in the same loop, and the ratios
+   ``p99(step) / p99(eigvals)`` and ``p99(step) / p50(eigvals)`` are printed (and written
+   with ``--json``). The goal: the step's p99 within one such eigvals call.
+3. ``lockstep``: plant + identifier + MIAC closed in lockstep for ``--seconds`` of simulated
    time: in one process with the EventsExecutor and with the SingleThreadedExecutor, and
    (``--processes``) as three processes over DDS. Control cycles per wall second.
 """
 
 import argparse
+import json
 import math
 import os
+import re
 import time
 
 import numpy as np
@@ -40,7 +51,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from servo_ident import demo
-from servo_ident.control.supervision import Health
+from servo_ident.control.supervision import Health, Supervisor
 from servo_ident.nodes import common
 from servo_ident.nodes.miac import Miac
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -61,8 +72,12 @@ def row(name: str, s: dict) -> str:
             f'{s["n"]:8d}')
 
 
-def bench_control_path(seconds: float) -> None:
-    """Replay a recorded closed-loop run through the node's callbacks; print the table."""
+def bench_control_path(seconds: float):
+    """
+    Replay a recorded closed-loop run through the node's callbacks; print the table.
+
+    Return the recorded trace and the node's supervisor (for :func:`bench_supervisor`).
+    """
     trace = demo.run_in_process('record', PARAMS, seconds, math.inf, {}, {})
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'OFF'
     context = Context()
@@ -117,6 +132,86 @@ def bench_control_path(seconds: float) -> None:
     print(row('PID step (velocity form)', percentiles(np.array(pid_ns) / 1e3)))
     print(row('joint-state callback incl. publish', percentiles(np.array(callback_ns) / 1e3)))
     print(row('in the closed loop (recorded)', percentiles(trace.column('cost_us'))))
+    return trace, sup
+
+
+def theta_per_cycle(trace) -> list:
+    """Return the identifier's newest theta at every control cycle of ``trace``."""
+    n = len(trace.column('time'))
+    ks = np.asarray(trace.theta_k, dtype=int)
+    thetas = np.asarray(trace.theta, dtype=float)
+    first = int(max(ks[0], 0)) if ks.size else n
+    out = []
+    j = 0
+    for k in range(first, n):
+        while j + 1 < ks.size and ks[j + 1] <= k:
+            j += 1
+        out.append(thetas[j])
+    return out
+
+
+def time_steps(sup: Supervisor, thetas, cycles: int, probe: np.ndarray):
+    """Return the step and eigvals times [us] and the decision mix over ``cycles``."""
+    health = Health(excitation=1.0, trace_p=1.0)
+    step_ns = np.empty(cycles)
+    eig_ns = np.empty(cycles)
+    mix = {}
+    clock = time.perf_counter_ns
+    eigvals = np.linalg.eigvals
+    for i in range(cycles):
+        theta = thetas[i % len(thetas)]
+        start = clock()
+        d = sup.step(theta, health)
+        mid = clock()
+        eigvals(probe)
+        end = clock()
+        step_ns[i] = mid - start
+        eig_ns[i] = end - mid
+        kind = re.split('[(0-9=]', d.reason)[0].strip(' :,')
+        mix[kind] = mix.get(kind, 0) + 1
+    return step_ns / 1e3, eig_ns / 1e3, mix
+
+
+def bench_supervisor(trace, node_sup: Supervisor, cycles: int, json_path=None) -> dict:
+    """Time Supervisor.step beside a 5x5 eigvals over ``cycles`` replayed cycles; print."""
+    thetas = theta_per_cycle(trace)
+    probe = np.random.default_rng(0).standard_normal((5, 5))
+    load_before = os.getloadavg()
+    results = {}
+    for name, compiled, n in (('compiled', True, cycles),
+                              ('reference', False, max(2000, cycles // 10))):
+        sup = Supervisor(node_sup.structure, node_sup.T0, node_sup.safe, node_sup.config,
+                         compiled=compiled)
+        step_us, eig_us, mix = time_steps(sup, thetas, n, probe)
+        results[name] = {'step': percentiles(step_us), 'eigvals': percentiles(eig_us),
+                         'decisions': mix, 'compiled': sup.compiled}
+    load_after = os.getloadavg()
+    print(f'\nSupervisor step (rule {node_sup.config.rule}, guard, rate limit) beside one '
+          f'numpy 5x5 eigvals, {len(thetas)} recorded cycles replayed, microseconds')
+    print(f'{"":34s}{"p50":>9s}{"p90":>9s}{"p99":>9s}{"max":>10s}{"n":>8s}')
+    for name, r in results.items():
+        print(row(f'supervisor step, {name}', r['step']))
+        print(row(f'  numpy 5x5 eigvals beside it', r['eigvals']))
+    fast = results['compiled']
+    ratios = {'p99_step_over_p99_eigvals': fast['step']['p99'] / fast['eigvals']['p99'],
+              'p99_step_over_p50_eigvals': fast['step']['p99'] / fast['eigvals']['p50'],
+              'p50_step_over_p50_eigvals': fast['step']['p50'] / fast['eigvals']['p50']}
+    print('compiled: ' + ', '.join(f'{k} = {v:.2f}' for k, v in ratios.items()))
+    print('decisions (compiled): ' + ', '.join(f'{k}: {v}' for k, v in
+                                               sorted(fast['decisions'].items(),
+                                                      key=lambda kv: -kv[1])))
+    report = {'machine': {'cpu_count': os.cpu_count(), 'loadavg_before': load_before,
+                          'loadavg_after': load_after},
+              'recorded_cycles': len(thetas), 'ratios': ratios,
+              'runs': {name: {'step_us': {k: float(v) for k, v in r['step'].items()},
+                              'eigvals_us': {k: float(v) for k, v in r['eigvals'].items()},
+                              'decisions': r['decisions'], 'compiled': r['compiled']}
+                       for name, r in results.items()}}
+    if json_path:
+        with open(json_path, 'w') as f:
+            json.dump(report, f, indent=2)
+        print(f'written: {json_path}')
+    return report
 
 
 def _identifier_status():
@@ -161,11 +256,18 @@ def main() -> None:
                         help='simulated seconds per closed-loop run (default 3)')
     parser.add_argument('--processes', action='store_true',
                         help='also measure the three-process deployment')
+    parser.add_argument('--cycles', type=int, default=20000,
+                        help='supervisor steps timed (default 20000)')
+    parser.add_argument('--json', metavar='FILE', help='write the supervisor figures here')
+    parser.add_argument('--no-lockstep', action='store_true',
+                        help='skip the closed-loop lockstep rates')
     args = parser.parse_args()
     print(f'machine: {os.cpu_count()} cores, load average '
           f'{", ".join(f"{v:.2f}" for v in os.getloadavg())}')
-    bench_control_path(args.seconds)
-    bench_lockstep(args.seconds, args.processes)
+    trace, sup = bench_control_path(args.seconds)
+    bench_supervisor(trace, sup, args.cycles, args.json)
+    if not args.no_lockstep:
+        bench_lockstep(args.seconds, args.processes)
 
 
 if __name__ == '__main__':
