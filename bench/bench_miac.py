@@ -191,7 +191,7 @@ def bench_supervisor(trace, node_sup: Supervisor, cycles: int, json_path=None) -
     print(f'{"":34s}{"p50":>9s}{"p90":>9s}{"p99":>9s}{"max":>10s}{"n":>8s}')
     for name, r in results.items():
         print(row(f'supervisor step, {name}', r['step']))
-        print(row(f'  numpy 5x5 eigvals beside it', r['eigvals']))
+        print(row('  numpy 5x5 eigvals beside it', r['eigvals']))
     fast = results['compiled']
     ratios = {'p99_step_over_p99_eigvals': fast['step']['p99'] / fast['eigvals']['p99'],
               'p99_step_over_p50_eigvals': fast['step']['p99'] / fast['eigvals']['p50'],

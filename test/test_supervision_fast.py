@@ -23,6 +23,7 @@ matrix) and ``numpy.roots``. Decisions and reasons must be identical, gains and 
 """
 
 from collections import Counter
+from dataclasses import fields
 import math
 import re
 
@@ -35,7 +36,7 @@ from servo_ident.control.closed_loop import characteristic_polynomial, jury_stab
 from servo_ident.control.design import Design, DesignRejected
 from servo_ident.control.model import ArxModel
 from servo_ident.control.pole_placement import pole_placement, reference_pole_placement
-from servo_ident.control.supervision import Health, Supervisor, SupervisorConfig
+from servo_ident.control.supervision import Decision, Health, Supervisor, SupervisorConfig
 from servo_ident.estimation.regressor import ArxStructure
 
 T0 = 1e-3
@@ -141,6 +142,8 @@ def same_decision(fast, ref, structure=None, theta=None) -> bool:
     They part only where the radius of an ill-conditioned closed loop (tolerance wider than
     1e-9) is within its tolerance of the configured radius.
     """
+    for d in (fast, ref):                 # every field set (_decide fills __dict__ at once)
+        assert set(vars(d)) == {f.name for f in fields(Decision)} and d == Decision(**vars(d))
     tol = RTOL
     if theta is not None and (not close(fast.radius, ref.radius) or fast.reason != ref.reason):
         designs = [d.design for d in (fast, ref)] + [d.candidate for d in (fast, ref)

@@ -70,7 +70,8 @@ W_POLE, W_ZERO = 48, 56               # roots as (re, im) pairs
 W_M = 64                              # Sylvester matrix, row-major, n <= 10
 W_RHS, W_CS, W_X, W_ROW = 168, 184, 200, 216
 W_P, W_Q, W_J = 240, 272, 304         # polynomial scratch, controller scratch, Jury scratch
-W_SIZE = 352
+W_CUR = 352                           # the running controller, packed
+W_SIZE = 384
 #: Size of :func:`pole_place`'s ``out``.
 OUT_SIZE = 128
 
@@ -89,6 +90,8 @@ O_CAND, O_LIMITED = 16, 48
 DESIGN_OK, DESIGN_FALLBACK = 0, 1
 #: :func:`cycle` results: theta not finite; the model only; the model and the design.
 CYCLE_UNUSABLE, CYCLE_MODEL, CYCLE_DESIGNED = 0, 1, 2
+#: Where :func:`cycle` finds the running controller.
+RUNNING_GIVEN, RUNNING_CANDIDATE, RUNNING_LIMITED = 0, 1, 2
 
 
 @inline
@@ -631,16 +634,32 @@ def _pole_place(w, cfg, cur, out):
     return DESIGN_OK
 
 
-def _cycle(theta, na, nb, d, T0, w, cfg, cur, out, design):
+def _cycle(theta, na, nb, d, T0, w, cfg, cur, out, design, running):
     """
     Return :data:`CYCLE_UNUSABLE`, :data:`CYCLE_MODEL` or :data:`CYCLE_DESIGNED`.
 
     :func:`_analyse`, then, if ``design`` and the model is finite, :func:`_pole_place` (one
-    call for the supervisor's common cycle).
+    call for the supervisor's common cycle) for the running controller ``running``:
+    :data:`RUNNING_GIVEN` (packed in ``cur``), :data:`RUNNING_CANDIDATE` or
+    :data:`RUNNING_LIMITED` (the previous call's candidate or rate-limited controller, still
+    in ``out``).
     """
     if not _analyse(theta, na, nb, d, T0, w):
         return CYCLE_UNUSABLE
-    if design and _pole_place_inline(w, cfg, cur, out) == DESIGN_OK:
+    if not design:
+        return CYCLE_MODEL
+    src = cur
+    at = 0
+    if running == RUNNING_CANDIDATE:
+        src = out
+        at = O_CAND
+    elif running == RUNNING_LIMITED:
+        src = out
+        at = O_LIMITED
+    size = 2 + int(src[at]) + int(src[at + 1])
+    for i in range(size):
+        w[W_CUR + i] = src[at + i]
+    if _pole_place_inline(w, cfg, w[W_CUR:W_CUR + size], out) == DESIGN_OK:
         return CYCLE_DESIGNED
     return CYCLE_MODEL
 

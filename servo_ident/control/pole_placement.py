@@ -285,6 +285,9 @@ class KernelSetup(NamedTuple):
     cfg: np.ndarray
     targets: Mapping
     dominant_roots: Tuple[complex, ...]
+    nq: int                              # len(Q), len(R~) and the closed-loop order
+    nr: int
+    n: int
 
 
 @lru_cache(maxsize=64)
@@ -305,7 +308,9 @@ def _kernel_setup(na, nb, d, T0, omega, zeta, resonance_zeta, structure, nyquist
     cfg[ck.C_MAX_REL] = max_rel_change
     targets = MappingProxyType({'omega': omega, 'zeta': zeta, 'resonance_zeta': resonance_zeta,
                                 'structure': structure, 'nyquist_zero': nyquist_zero})
-    return KernelSetup(cfg, targets, tuple(roots.tolist()))
+    pid = structure == 'pid'
+    return KernelSetup(cfg, targets, tuple(roots.tolist()), max(3 if pid else 0, na + 1),
+                       max(2 if pid else 0, nb + d), na + nb + d)
 
 
 def kernel_setup(na: int, nb: int, d: int, T0: float, targets,
@@ -324,28 +329,27 @@ def kernel_setup(na: int, nb: int, d: int, T0: float, targets,
                          t['common_factor_tol'], float(max_rel_change))
 
 
-def kernel_design(setup: KernelSetup, T0: float, out: np.ndarray) -> Tuple[Design, np.ndarray]:
+def kernel_design(setup: KernelSetup, T0: float, out: np.ndarray) -> Design:
     """
-    Return the design the kernel left in ``out`` and its packed ``[nq, nr, q.., r~..]``.
+    Return the design the kernel left in ``out``.
 
     The fields as :func:`reference_pole_placement` builds them: the placed poles (the
     dominant pair, the kept resonance pair, the rest at the origin), the note on a dropped
     resonance pair.
     """
-    head = out[:ck.O_LIMITED].tolist()
-    nq, nr = int(head[ck.O_CAND]), int(head[ck.O_CAND + 1])
-    q0 = ck.O_CAND + 2
-    r0 = q0 + nq
+    nq, nr = setup.nq, setup.nr
+    coeffs = out[ck.O_CAND + 2:ck.O_CAND + 2 + nq + nr].tolist()
     placed = setup.dominant_roots
-    if head[ck.O_KEPT]:
-        re1, im1, re2, im2 = head[ck.O_RESONANCE:ck.O_RESONANCE + 4]
-        placed = placed + (complex(re1, im1), complex(re2, im2))
-    placed = placed + (0j,) * (int(head[ck.O_NPLACE]) - len(placed))
-    dropped = int(head[ck.O_DROPPED])
-    note = f'{dropped} resonance pair(s) did not fit and went to the origin' if dropped else ''
-    return (Design.unchecked(RULE, tuple(head[q0:r0]), tuple(head[r0:r0 + nr]), T0,
-                             setup.targets, placed, note),
-            out[ck.O_CAND:r0 + nr].copy())
+    if out[ck.O_KEPT]:
+        re1, im1, re2, im2 = out[ck.O_RESONANCE:ck.O_RESONANCE + 4].tolist()
+        placed += (complex(re1, im1), complex(re2, im2))
+    if setup.n > len(placed):
+        placed += (0j,) * (setup.n - len(placed))
+    dropped = out[ck.O_DROPPED]
+    note = f'{int(dropped)} resonance pair(s) did not fit and went to the origin' \
+        if dropped else ''
+    return Design.unchecked(RULE, tuple(coeffs[:nq]), tuple(coeffs[nq:]), T0, setup.targets,
+                            placed, note)
 
 
 _NO_CONTROLLER = np.array([1.0, 1.0, 0.0, 1.0])     # q = (0,), r = (1,): no rate limit asked
@@ -371,7 +375,7 @@ def pole_placement(model: ArxModel, *, omega: float = DEFAULT_OMEGA, zeta: float
         T0 = float(model.T0)
         if ck.analyse(model.theta.copy(), model.na, model.nb, model.d, T0, w) and \
                 ck.pole_place(w, setup.cfg, _NO_CONTROLLER, out) == ck.DESIGN_OK:
-            return kernel_design(setup, T0, out)[0]
+            return kernel_design(setup, T0, out)
     return reference_pole_placement(model, **targets)
 
 

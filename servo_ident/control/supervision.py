@@ -211,6 +211,9 @@ class Decision:
     integrating: Optional[bool] = None
 
 
+_new_decision = object.__new__
+
+
 def _padded(a: Tuple[float, ...], n: int) -> np.ndarray:
     out = np.zeros(n)
     out[:len(a)] = a
@@ -303,12 +306,14 @@ class _Compiled:
     coefficients ``[nq, nr, q.., r~..]`` of the last few controllers, by identity.
     """
 
-    __slots__ = ('w', 'out', 'no_cfg', 'config', 'setup_', 'packs')
+    __slots__ = ('w', 'out', 'no_cfg', 'config', 'setup_', 'packs', 'candidate', 'limited')
 
     def __init__(self) -> None:
         self.w = ck.scratch()
         self.out = np.zeros(ck.OUT_SIZE)
         self.no_cfg = np.zeros(ck.C_SIZE)
+        self.candidate = None                # the designs whose coefficients are in out
+        self.limited = None
         self.config = None
         self.setup_ = None
         self.packs = {}
@@ -411,9 +416,8 @@ class _CompiledCycle:
             if entry is None or \
                     ck.pole_place(fast.w, setup.cfg, entry[1], fast.out) != ck.DESIGN_OK:
                 return RULES[rule](self.model, **targets)
-        candidate, packed = kernel_design(setup, float(self.T0), fast.out)
-        fast.remember(candidate, packed, float(fast.out[ck.O_RADIUS]))
-        self.candidate = candidate
+        candidate = kernel_design(setup, float(self.T0), fast.out)
+        self.candidate = fast.candidate = candidate
         return candidate
 
     def rate_limit(self, current: Design, candidate: Design, max_rel_change: float):
@@ -429,13 +433,11 @@ class _CompiledCycle:
         if not alpha < 1.0:
             return alpha, None, math.nan
         nq, nr = int(out[ck.O_LIMITED]), int(out[ck.O_LIMITED + 1])
-        packed = out[ck.O_LIMITED:ck.O_LIMITED + 2 + nq + nr].copy()
-        coeffs = packed.tolist()
-        limited = Design.unchecked(candidate.rule, tuple(coeffs[2:2 + nq]),
-                                   tuple(coeffs[2 + nq:]), candidate.T0, candidate.targets,
-                                   (), f'{alpha:.3g} of the step from the running gains')
-        self.fast.remember(limited, packed, float(out[ck.O_LIMITED_RADIUS]))
-        self.limited = limited
+        coeffs = out[ck.O_LIMITED + 2:ck.O_LIMITED + 2 + nq + nr].tolist()
+        limited = Design.unchecked(candidate.rule, tuple(coeffs[:nq]), tuple(coeffs[nq:]),
+                                   candidate.T0, candidate.targets, (),
+                                   f'{alpha:.3g} of the step from the running gains')
+        self.limited = self.fast.limited = limited
         return alpha, limited, float(out[ck.O_LIMITED_RADIUS])
 
 
@@ -559,16 +561,24 @@ class Supervisor:
                 fast.setup(s, self.T0, self.config)
                 setup = fast.setup_
                 # the design speculatively, with the model, once it may be needed: one call
-                entry = None
-                if setup is not None and (self._trusted
-                                          or self._streak + 1 >= self.config.trust_cycles):
-                    entry = fast.entry(self._current)
-                if entry is None:
-                    status = ck.cycle(th, s.na, s.nb, s.d, self.T0, fast.w, fast.no_cfg,
-                                      fast.no_cfg, fast.out, False)
+                current = self._current
+                running, packed = ck.RUNNING_GIVEN, fast.no_cfg
+                if setup is None or not (self._trusted
+                                         or self._streak + 1 >= self.config.trust_cycles):
+                    design = False
+                elif current is fast.candidate:
+                    running, design = ck.RUNNING_CANDIDATE, True
+                elif current is fast.limited:
+                    running, design = ck.RUNNING_LIMITED, True
                 else:
-                    status = ck.cycle(th, s.na, s.nb, s.d, self.T0, fast.w, setup.cfg,
-                                      entry[1], fast.out, True)
+                    entry = fast.entry(current)
+                    design = entry is not None
+                    if design:
+                        packed = entry[1]
+                fast.candidate = fast.limited = None     # out is overwritten now
+                status = ck.cycle(th, s.na, s.nb, s.d, self.T0, fast.w,
+                                  setup.cfg if design else fast.no_cfg, packed, fast.out,
+                                  design, running)
                 if status != ck.CYCLE_UNUSABLE:
                     return _CompiledCycle(fast, s, self.T0, th, self._current
                                           if status == ck.CYCLE_DESIGNED else None), ''
@@ -618,8 +628,11 @@ class Supervisor:
                 candidate=None, radius=math.nan, fraction=0.0, integrating=None) -> Decision:
         self._current = design
         self._source = source
-        d = Decision(design, source, accepted, reason, candidate, radius, fraction,
-                     self._trusted, integrating)
+        # Decision's fields set at once (its frozen __init__ sets them one by one: ~1 us)
+        d = _new_decision(Decision)
+        d.__dict__.update(design=design, source=source, accepted=accepted, reason=reason,
+                          candidate=candidate, radius=radius, step_fraction=fraction,
+                          trusted=self._trusted, integrating=integrating)
         self.last_decision = d
         return d
 
