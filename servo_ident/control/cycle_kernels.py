@@ -149,7 +149,7 @@ def _monic_cubic_roots(a1, a2, a3, w, at):
     """Write the roots of ``z^3 + a1 z^2 + a2 z + a3`` (``a3 != 0``) to ``w[at:at+6]``."""
     bound = 1.0 + max(abs(a1), max(abs(a2), abs(a3)))   # Cauchy: every root in [-b, b]
     lo, hi = -bound, bound                              # p(lo) < 0 < p(hi)
-    x = 0.0
+    x = 1.0                                             # sampled plants: a pole near 1
     for _ in range(200):                                # safeguarded Newton
         f, df = _cubic_value(a1, a2, a3, x)
         if f == 0.0:
@@ -305,8 +305,8 @@ def _max_root_modulus(p, lo, n, w, hint):
     Return the largest root modulus of ``p[lo:lo+n]`` (``p[lo] != 0``; inf if not finite).
 
     ``hint > 0``, a guess of the result (the previous cycle's, the placed poles'), first
-    brackets it within ``1e-7`` relative when it is that close: two tests instead of some
-    thirty bisection steps.
+    brackets it within ``1e-10`` or ``1e-6`` relative when it is that close: a few tests
+    instead of some forty bisection steps to the final ``1e-12``.
     """
     for i in range(n):
         if not math.isfinite(p[lo + i]):
@@ -334,19 +334,24 @@ def _max_root_modulus(p, lo, n, w, hint):
     low = min(low, high)
     if not _jury_stable(p, lo, deg, high, w):    # rounding at the bound: widen it
         high *= 2.0
-    if low < hint < high:
-        above = min(high, hint * (1.0 + 1e-7))
-        if _jury_stable(p, lo, deg, above, w):
-            high = above
-            below = max(low, hint * (1.0 - 1e-7))
-            if not _jury_stable(p, lo, deg, below, w):
-                low = below
+    for tol in (1e-10, 1e-6):                    # bracket the hint, tight then loose
+        if not low < hint < high or high - low <= 2.5 * tol * hint:
+            break
+        above = hint * (1.0 + tol)
+        if above < high:
+            if _jury_stable(p, lo, deg, above, w):
+                high = above
             else:
+                low = above
+                continue
+        below = hint * (1.0 - tol)
+        if below > low:
+            if _jury_stable(p, lo, deg, below, w):
                 high = below
-        else:
-            low = above
+            else:
+                low = below
     for _ in range(200):
-        if high - low <= 1e-13 * high:
+        if high - low <= 1e-12 * high:
             break
         mid = math.sqrt(low * high) if high > 4.0 * low else 0.5 * (low + high)
         if mid <= low or mid >= high:
