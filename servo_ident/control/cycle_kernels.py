@@ -221,7 +221,7 @@ def _distance(w, npole, nzero, with_one):
     return best
 
 
-@inline
+@compiled
 def _analyse(theta, na, nb, d, T0, w):
     """Fill the model part of ``w`` from ``theta``; return False if it is not finite."""
     for i in range(na + nb):
@@ -299,7 +299,7 @@ def _jury_stable(p, lo, n, rho, w):
     return True
 
 
-@inline
+@compiled
 def _max_root_modulus(p, lo, n, w, hint):
     """
     Return the largest root modulus of ``p[lo:lo+n]`` (``p[lo] != 0``; inf if not finite).
@@ -363,7 +363,7 @@ def _max_root_modulus(p, lo, n, w, hint):
     return 0.5 * (low + high)
 
 
-@inline
+@compiled
 def _radius(w, na, nb, d, coef, q_at, nq, r_at, nr, hint):
     """Return the closed-loop radius of ``Q = coef[q_at:][:nq]``, ``R~ = coef[r_at:][:nr]``."""
     qsum = 0.0
@@ -664,7 +664,7 @@ def _cycle(theta, na, nb, d, T0, w, cfg, cur, out, design, running):
     size = 2 + int(src[at]) + int(src[at + 1])
     for i in range(size):
         w[W_CUR + i] = src[at + i]
-    if _pole_place_inline(w, cfg, w[W_CUR:W_CUR + size], out) == DESIGN_OK:
+    if pole_place(w, cfg, w[W_CUR:W_CUR + size], out) == DESIGN_OK:
         return CYCLE_DESIGNED
     return CYCLE_MODEL
 
@@ -696,15 +696,14 @@ def _max_root_modulus_entry(p, w, hint):
     return _max_root_modulus(p, 0, p.size, w, hint)
 
 
-_pole_place_inline = inline(_pole_place)
+#: Design + guard + rate limit of the exact pole-placement controller.
+pole_place = compiled(_pole_place)
 #: The model of ``theta`` in ``w`` and, if asked, the design: :data:`CYCLE_DESIGNED` etc.
 cycle = compiled(_cycle)
 #: Fill the scratch ``w`` with the model of ``theta`` (1) or find it not finite (0).
 analyse = compiled(_analyse_entry)
 #: Closed-loop radius of a packed controller with the model in ``w``.
 radius = compiled(_radius_entry)
-#: Design + guard + rate limit of the exact pole-placement controller.
-pole_place = compiled(_pole_place)
 #: Schur-Cohn-Jury test of a polynomial against a radius (``w``: scratch).
 schur_cohn_stable = compiled(_schur_cohn_stable_entry)
 #: Largest root modulus of a polynomial (``w``: scratch of :data:`W_SIZE`).

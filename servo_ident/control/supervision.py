@@ -30,8 +30,8 @@ why (``accepted``, ``rejected: ...``, ``safe gains: ...``) for ``/diagnostics``.
    1-3.
 5. Design with the configured rule (a rule's refusal is a rejection with its reason).
 6. Guard: the closed-loop poles of the candidate with the identified model, predicted from
-   the characteristic polynomial (:mod:`servo_ident.control.closed_loop`, tens of us); a
-   pole outside ``radius`` rejects it.
+   the characteristic polynomial (:mod:`servo_ident.control.closed_loop`; compiled: the
+   largest root modulus without the roots, a few us); a pole outside ``radius`` rejects it.
 7. Rate limit: the step from the running controller to the candidate is shortened to the
    fraction ``alpha`` that keeps the relative change of the gains within
    ``max_rel_change`` per cycle (module :func:`step_fraction`), and the shortened controller
@@ -42,6 +42,18 @@ why (``accepted``, ``rejected: ...``, ``safe gains: ...``) for ``/diagnostics``.
 A rejected cycle keeps the last good controller; if the checked model of that cycle predicts
 the held controller outside the radius, the supervisor falls back to the safe gains when
 those are predicted inside it.
+
+One decision flow, two implementations of the numbers behind it (tuning.md, cost). The
+reference (``Supervisor(..., compiled=False)``): :class:`ArxModel`, the rules,
+:func:`~servo_ident.control.pole_placement.reference_pole_placement` and ``dgeev`` on the
+companion matrix. The default, for ``na, nb <= 3``, ``d <= 4`` with numba: one call of
+:func:`servo_ident.control.cycle_kernels.cycle` per cycle computes the model's check values,
+the exact pole-placement design, its closed-loop radius (Schur-Cohn-Jury bisection), the
+rate-limit fraction and the rate-limited controller with its radius; other rules design in
+Python and are guarded by the compiled radius. What the kernels leave out (an unusable
+``theta``, a rule's refusal, an ill-conditioned Sylvester matrix, a long controller) takes
+the reference path, so every reason keeps its words. test_supervision_fast.py holds the two
+to identical decisions, gains and radii to 1e-9.
 """
 
 from dataclasses import dataclass, field, replace
@@ -360,10 +372,12 @@ def _warm_up() -> None:
     """Compile (or load) the kernels once per process, before the first control cycle."""
     if _WARM:
         return
+    _WARM.append(True)                       # before: the supervisor below warms nothing
     sup = Supervisor(ArxStructure(3, 3, 0), 1e-3, Design.from_gains(1.0, 0.0, 0.0, 1e-3),
-                     SupervisorConfig(trust_cycles=1), _warm=False)
-    sup.step([-2.8, 2.6, -0.8, 1e-4, 4e-4, 1e-4], Health(excitation=1.0, trace_p=1.0))
-    _WARM.append(True)
+                     SupervisorConfig(trust_cycles=1, max_rel_change=0.05))
+    for scale in (1.0, 1.01):
+        sup.step([-2.8, 2.6, -0.8, 1e-4 * scale, 4e-4, 1e-4], Health(excitation=1.0,
+                                                                     trace_p=1.0))
 
 
 class _CompiledCycle:
@@ -456,6 +470,9 @@ class Supervisor:
         ``Design.from_gains(kp, 0, 0, T0, rule='safe')``).
     config : SupervisorConfig
         Thresholds and policy.
+    compiled : bool
+        Run the cycle on the compiled kernels where they apply (default); False: the
+        reference implementation throughout (the tests' oracle).
 
     Examples
     --------
@@ -469,8 +486,8 @@ class Supervisor:
     """
 
     def __init__(self, structure: ArxStructure, T0: float, safe: Design,
-                 config: SupervisorConfig = SupervisorConfig(), *, compiled: bool = True,
-                 _warm: bool = True) -> None:
+                 config: SupervisorConfig = SupervisorConfig(), *,
+                 compiled: bool = True) -> None:
         if not isinstance(structure, ArxStructure):
             raise ValueError(f'structure must be an ArxStructure, got {structure!r}')
         if not isinstance(config, SupervisorConfig):
@@ -483,7 +500,7 @@ class Supervisor:
         s = structure
         self._fast = (_Compiled() if compiled and HAVE_NUMBA and s.na <= ck.MAX_NA
                       and s.nb <= ck.MAX_NB and s.d <= ck.MAX_D else None)
-        if self._fast is not None and _warm:
+        if self._fast is not None:
             _warm_up()
         self.reset()
 
