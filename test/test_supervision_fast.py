@@ -337,3 +337,22 @@ def test_closed_loop_radius_equals_spectral_radius():
         gap = np.min(np.abs(p[:, None] - p[None, :]) + np.eye(p.size) * 9) if p.size > 1 else 1
         if gap > 1e-4:
             assert close(got, want), (got, want)
+
+
+def test_any_form_of_theta_decides_as_the_reference():
+    rng = np.random.default_rng(17)
+    structure = ArxStructure(3, 3, 0)
+    config = SupervisorConfig(trust_cycles=1, max_rel_change=0.05)
+    safe = Design.from_gains(2.0, 0.0, 0.0, T0, rule='safe')
+    theta = random_theta(rng, 3, 3)
+    wide = np.zeros(12)
+    wide[::2] = theta
+    frozen = theta.copy()
+    frozen.setflags(write=False)
+    forms = [theta.tolist(), frozen, wide[::2], theta.astype(np.float32), theta[None, :],
+             [1.0, 2.0], np.r_[theta[:-1], math.nan], 'abc', theta]
+    fast = Supervisor(structure, T0, safe, config)
+    ref = Supervisor(structure, T0, safe, config, compiled=False)
+    for form in forms:
+        same_decision(fast.step(form, HEALTHY), ref.step(form, HEALTHY))
+    assert fast.last_decision.reason == ref.last_decision.reason

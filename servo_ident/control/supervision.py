@@ -569,8 +569,8 @@ class Supervisor:
         """Return ``(cycle, '')`` for a usable ``theta``, else ``(None, reason)``."""
         fast = self._fast
         if fast is not None and theta is not None:
-            try:
-                th = np.asarray(theta, dtype=np.float64)
+            try:                             # a copy: writable, contiguous (one signature)
+                th = np.array(theta, dtype=np.float64)
             except (TypeError, ValueError):
                 th = None
             s = self.structure
