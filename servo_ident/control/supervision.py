@@ -374,10 +374,11 @@ def _warm_up() -> None:
         return
     _WARM.append(True)                       # before: the supervisor below warms nothing
     sup = Supervisor(ArxStructure(3, 3, 0), 1e-3, Design.from_gains(1.0, 0.0, 0.0, 1e-3),
-                     SupervisorConfig(trust_cycles=1, max_rel_change=0.05))
-    for scale in (1.0, 1.01):
-        sup.step([-2.8, 2.6, -0.8, 1e-4 * scale, 4e-4, 1e-4], Health(excitation=1.0,
-                                                                     trace_p=1.0))
+                     SupervisorConfig(trust_cycles=2, max_rel_change=0.05))
+    theta = [-2.8, 2.6, -0.8, 1e-4, 4e-4, 1e-4]
+    for scale in (1.0, 1.0, 1.01):          # safe gains' radius, design, rate-limited step
+        sup.step([v * scale for v in theta], Health(excitation=1.0, trace_p=1.0))
+    RULES[PP_RULE](ArxModel(theta, 3, 3, 0, 1e-3))   # the rule alone (its own kernels)
 
 
 class _CompiledCycle:
@@ -424,13 +425,10 @@ class _CompiledCycle:
 
     def design(self, rule: str, targets: Mapping, current: Design) -> Design:
         fast = self.fast
-        setup = fast.setup_
-        if current is not self.designed_from:
-            entry = fast.entry(current) if setup is not None else None
-            if entry is None or \
-                    ck.pole_place(fast.w, setup.cfg, entry[1], fast.out) != ck.DESIGN_OK:
-                return RULES[rule](self.model, **targets)
-        candidate = kernel_design(setup, float(self.T0), fast.out)
+        if current is not self.designed_from:   # not the kernel's rule, or it refused
+            rule_fn = reference_pole_placement if rule == PP_RULE else RULES[rule]
+            return rule_fn(self.model, **targets)
+        candidate = kernel_design(fast.setup_, float(self.T0), fast.out)
         self.candidate = fast.candidate = candidate
         return candidate
 
