@@ -52,6 +52,9 @@ class DesignRejected(Exception):
         self.reason = reason
 
 
+_new_design = object.__new__
+
+
 def _frozen_mapping(value) -> Mapping:
     return MappingProxyType(dict(value or {}))
 
@@ -118,16 +121,11 @@ class Design:
         A ``MappingProxyType`` of targets is kept as it is (the caller keeps its dict
         unchanged); any other mapping is copied.
         """
-        design = cls.__new__(cls)
-        set_ = object.__setattr__
-        set_(design, 'rule', rule)
-        set_(design, 'q', q)
-        set_(design, 'r', r)
-        set_(design, 'T0', T0)
-        set_(design, 'targets', targets if type(targets) is MappingProxyType
-             else _frozen_mapping(targets))
-        set_(design, 'poles', poles)
-        set_(design, 'note', note)
+        design = _new_design(cls)
+        # the fields set at once (the frozen dataclass refuses setattr; ~1 us field by field)
+        design.__dict__.update(rule=rule, q=q, r=r, T0=T0, targets=targets
+                               if type(targets) is MappingProxyType
+                               else _frozen_mapping(targets), poles=poles, note=note)
         return design
 
     @classmethod

@@ -339,13 +339,14 @@ def kernel_design(setup: KernelSetup, T0: float, out: np.ndarray) -> Design:
     """
     nq, nr = setup.nq, setup.nr
     coeffs = out[ck.O_CAND + 2:ck.O_CAND + 2 + nq + nr].tolist()
+    head = out[:ck.O_RESONANCE + 4].tolist()
     placed = setup.dominant_roots
-    if out[ck.O_KEPT]:
-        re1, im1, re2, im2 = out[ck.O_RESONANCE:ck.O_RESONANCE + 4].tolist()
+    if head[ck.O_KEPT]:
+        re1, im1, re2, im2 = head[ck.O_RESONANCE:]
         placed += (complex(re1, im1), complex(re2, im2))
     if setup.n > len(placed):
         placed += (0j,) * (setup.n - len(placed))
-    dropped = out[ck.O_DROPPED]
+    dropped = head[ck.O_DROPPED]
     note = f'{int(dropped)} resonance pair(s) did not fit and went to the origin' \
         if dropped else ''
     return Design.unchecked(RULE, tuple(coeffs[:nq]), tuple(coeffs[nq:]), T0, setup.targets,
