@@ -52,6 +52,9 @@ class DesignRejected(Exception):
         self.reason = reason
 
 
+_new_design = object.__new__
+
+
 def _frozen_mapping(value) -> Mapping:
     return MappingProxyType(dict(value or {}))
 
@@ -115,16 +118,14 @@ class Design:
         The per-cycle constructor: ``q`` and ``r`` are tuples of finite Python floats with
         ``r[0] == 1.0``, ``T0`` is a float > 0, ``poles`` a tuple of Python complex; the
         caller guarantees it (the regular constructor checks and converts every field).
+        A ``MappingProxyType`` of targets is kept as it is (the caller keeps its dict
+        unchanged); any other mapping is copied.
         """
-        design = cls.__new__(cls)
-        set_ = object.__setattr__
-        set_(design, 'rule', rule)
-        set_(design, 'q', q)
-        set_(design, 'r', r)
-        set_(design, 'T0', T0)
-        set_(design, 'targets', _frozen_mapping(targets))
-        set_(design, 'poles', poles)
-        set_(design, 'note', note)
+        design = _new_design(cls)
+        # the fields set at once (the frozen dataclass refuses setattr; ~1 us field by field)
+        design.__dict__.update(rule=rule, q=q, r=r, T0=T0, targets=targets
+                               if type(targets) is MappingProxyType
+                               else _frozen_mapping(targets), poles=poles, note=note)
         return design
 
     @classmethod
