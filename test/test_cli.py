@@ -140,16 +140,40 @@ def test_paper_writes_the_report_directory(tmp_path, table, capsys):
     assert summary['validation_samples'] == [512, 1024]
 
 
-def test_paper_engines_write_identical_estimates(tmp_path, capsys):
-    summaries = {}
+def test_paper_engines_write_the_same_estimates(tmp_path, capsys):
+    """
+    The Python and the compiled engine agree to rounding.
+
+    Not bit for bit: the Python path multiplies through numpy's BLAS, whose kernels (and
+    their fused multiply-adds) depend on the CPU, the compiled one in plain loops.
+    """
+    summaries, estimates = {}, {}
     for engine in ('python', 'compiled'):
         out = tmp_path / engine
         assert main(['paper', str(DATA), '--out-dir', str(out), '--max-order', '2',
                      '--engine', engine, '--quiet']) == 0
         summaries[engine] = json.loads((out / 'summary.json').read_text())['methods']
-        for method in ('rls', 'wrls', 'awrls'):
-            summaries[engine][method]['csv'] = (out / f'estimates_{method}.csv').read_text()
-    assert summaries['python'] == summaries['compiled']
+        estimates[engine] = {m: np.loadtxt(out / f'estimates_{m}.csv', delimiter=',',
+                                           skiprows=1) for m in ('rls', 'wrls', 'awrls')}
+
+    def close(a, b, where):
+        if isinstance(a, dict):
+            assert a.keys() == b.keys(), where
+            for key in a:
+                close(a[key], b[key], f'{where}/{key}')
+        elif isinstance(a, list):
+            assert len(a) == len(b), where
+            for i, (x, y) in enumerate(zip(a, b)):
+                close(x, y, f'{where}[{i}]')
+        elif isinstance(a, float):
+            assert a == pytest.approx(b, rel=1e-9, abs=1e-12), where
+        else:
+            assert a == b, where
+    close(summaries['python'], summaries['compiled'], 'summary')
+    for method, python in estimates['python'].items():
+        # the first samples, with P0 = 1e6 I, amplify the rounding most (2e-12 seen)
+        np.testing.assert_allclose(estimates['compiled'][method], python, rtol=1e-8,
+                                   atol=1e-10, err_msg=method)
 
 
 @pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])
