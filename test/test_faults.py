@@ -361,8 +361,10 @@ def test_killing_the_miac_process_centres_the_valve_within_the_command_timeout(
         # from the kill (wall clock, which realtime stamps follow; not the last sample the
         # probe had seen: under load the probe lags the plant by 0.1 s and more) to the
         # centred sample
+        # centred sample; the plant's own figure is exact, the wall-clock one gets the slack
+        # of a loaded machine (0.27 s seen with a second job on both cores)
         assert silent == pytest.approx(command_timeout, abs=1.5e-3)
-        assert (centred_at - killed_wall) * 1e-9 <= command_timeout + 0.05
+        assert (centred_at - killed_wall) * 1e-9 <= command_timeout + 0.5
     else:
         # lockstep: the silence is the samples' time plus the wall time waited out in
         # lockstep timeouts, so it trips no later than command_timeout + lockstep_timeout

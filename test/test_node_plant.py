@@ -181,7 +181,9 @@ def test_a_late_answer_after_a_lockstep_timeout_does_not_shift_later_commands(ro
             rig.send(value(10))
         return value(k)
 
-    rig = Rig(ros, policy=policy, mode='lockstep', lockstep_timeout=0.02, command_timeout=1.0)
+    # (a timeout long enough that only the missing answer times out on a loaded machine;
+    # the scheduler core has the fake-clock version of this in test_scheduler)
+    rig = Rig(ros, policy=policy, mode='lockstep', lockstep_timeout=0.5, command_timeout=1.0)
     rig.spin_until_samples(40)
     applied = [m.position[0] for m in rig.applied[:40]]
     expected = [dac_output(value(k), 16) for k in range(40)]
