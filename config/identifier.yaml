@@ -25,9 +25,14 @@ identifier:
     rho: 0.99                 # awrls: kappa = (1 + rho) ln(1 + xi); near 1
     adf_order: delayed        # awrls: delayed (the paper's eq. 6) | current (Kulhavy)
     adf_formula: book         # awrls: book (Bobal et al.'s listing) | kulhavy
+    phi_min: 1.0e-8           # awrls: lower clamp of the directional factor phi [1e-8, 1]
+    xi_min: 1.0e-12           # awrls: smallest xi = z' C z for a directional update
+    Lam0: 0.001               # awrls: initial weighted error sum Lambda_0
+    nu0: 1.0e-6               # awrls: initial memory length nu_0 [samples]
     q: 1.0e-6                 # kalman: random-walk variance per parameter and sample
     r2: 1.0                   # kalman: measurement noise variance, > 0
     gamma: 0.5                # ngrad: step size in (0, 2)
+    bias: 1.0e-6              # ngrad: regularisation of the normalisation z' z
     window_length: 200        # window: samples in the least-squares window (>= na + nb)
     # --- health and order bank ---------------------------------------------------------
     whiteness_window: 500     # a-priori errors in the sliding whiteness / AIC window

@@ -441,7 +441,7 @@ def test_parameters_refused_with_a_reason(ros):
     node = rig.node
     cases = [
         ([Parameter('lambda', value=1.5)], 'out of range'),
-        ([Parameter('lambda', value=0.0)], 'lambda: must be > 0'),
+        ([Parameter('lambda', value=0.0)], 'lambda: must be in (0, 1]'),
         ([Parameter('method', value='lms')], 'method must be one of'),
         ([Parameter('theta0', value=[0.1, 0.2])], 'theta0 has 2 elements but na + nb = 6'),
         ([Parameter('theta0', value=['a'])], "expected 'Type.DOUBLE_ARRAY'"),  # typed

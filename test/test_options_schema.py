@@ -194,3 +194,24 @@ def test_compiled_loop_applies_every_option_set_off_default(method):
     default = run_batch(make_estimator(method, STRUCTURE, trace_max=bound), u, y,
                         engine='compiled')
     assert not np.allclose(default.theta, runs['compiled'].theta, rtol=1e-9, atol=1e-12)
+
+
+def test_the_identifier_declares_one_parameter_per_schema_option_with_its_default():
+    from servo_ident.estimation.methods import option_owners
+    from servo_ident.loop.identifier import estimator_options as core_options, DEFAULTS
+    from servo_ident.nodes.identifier import SPECS
+    specs = {s.name: s for s in SPECS}
+    for opt in estimator_options():
+        spec = specs[opt.param_name]
+        assert spec.default == (0.0 if opt.default is None else opt.default), opt.name
+        assert DEFAULTS[opt.param_name] == spec.default, opt.name
+        assert ', '.join(option_owners(opt.name)) in spec.description or \
+            set(option_owners(opt.name)) == set(METHODS), opt.name
+    # every option of the selected method reaches the estimator, named as its constructor
+    for method in METHODS:
+        cfg = dict(DEFAULTS, method=method)
+        assert set(core_options(cfg)) == {o.name for o in estimator_options(method)}
+    # and a value outside the schema's range is refused with the schema's reason
+    bad = {'phi_min': 2.0, 'gamma': 2.0, 'lambda': 0.0}
+    for name, value in bad.items():
+        assert specs[name].refuse(value), name

@@ -56,7 +56,8 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 from servo_ident.estimation.adf import ADF_FORMULAS, ADF_ORDERS
 from servo_ident.estimation.base import Estimator
 from servo_ident.estimation.health import Excitation, ResidualWindow
-from servo_ident.estimation.methods import make_estimator, METHODS
+from servo_ident.estimation.methods import (estimator_options as schema_options,
+                                            make_estimator, METHODS)
 from servo_ident.estimation.order_bank import OrderBank
 from servo_ident.estimation.pairing import StampPairer
 from servo_ident.estimation.regressor import ArxStructure
@@ -66,11 +67,28 @@ from servo_ident.state_file import load_state, save_state, set_aside, StateFileE
 STATE_KIND = 'identifier'
 
 #: Every configuration key with its default (config/identifier.yaml holds the same values).
+#: The estimator options of every method, from their one declaration (docs/estimators.md);
+#: a parameter per option, named by ``Option.param_name``.
+ESTIMATOR_OPTIONS = schema_options()
+
+
+def option_default(opt) -> Any:
+    """Return an estimator option's parameter default (``trace_max``: 0.0 = off, not None)."""
+    return 0.0 if opt.default is None else opt.default
+
+
+def option_problem(opt, value: Any) -> Optional[str]:
+    """Return why ``value`` is refused for an estimator option's parameter, or None."""
+    if opt.default is None and value == 0.0:
+        return None                     # trace_max 0 = off
+    reason = opt.check(value)
+    return _param_reason(reason) if reason else None
+
+
 DEFAULTS: Dict[str, Any] = {
     'order': 3, 'na': 0, 'nb': 0, 'delay': 0, 'method': 'awrls',
-    'lambda': 1.0, 'lambda0': 0.99, 'lambda_init': 0.95, 'rho': 0.99,
-    'adf_order': 'delayed', 'adf_formula': 'book', 'q': 1e-6, 'r2': 1.0, 'gamma': 0.5,
-    'window_length': 200, 'p0': 1e6, 'theta0': [], 'trace_max': 0.0, 'enabled': True,
+    **{opt.param_name: option_default(opt) for opt in ESTIMATOR_OPTIONS},
+    'theta0': [], 'enabled': True,
     'whiteness_window': 500, 'whiteness_lags': 25, 'whiteness_threshold': 0.05,
     'excitation_memory': 1000, 'excitation_threshold': 0.0, 'error_fast': 50,
     'error_slow': 2000, 'orders': [], 'sample_time': 0.001, 'buffer': 50,
@@ -83,16 +101,15 @@ CHOICES = {'method': METHODS, 'adf_order': ADF_ORDERS, 'adf_formula': ADF_FORMUL
 REINIT = frozenset(('order', 'na', 'nb', 'delay', 'method', 'p0', 'theta0', 'window_length',
                     'u_joint', 'u_field', 'y_joint', 'y_field'))
 #: Changes of the forgetting / noise settings: applied at the next sample, state kept.
-RETUNE = frozenset(('lambda', 'lambda0', 'lambda_init', 'rho', 'adf_order', 'adf_formula',
-                    'q', 'r2', 'gamma', 'trace_max'))
+RETUNE = frozenset(opt.param_name for opt in ESTIMATOR_OPTIONS) - REINIT
 #: Changes of the health monitors (and the bank's windows): they start empty again.
 MONITORS = frozenset(('whiteness_window', 'whiteness_lags', 'whiteness_threshold',
                       'excitation_memory', 'orders', 'error_fast', 'error_slow'))
 PAIRING = frozenset(('sample_time', 'buffer'))
 
 #: Estimator option name -> parameter name, for refusal reasons that name the parameter.
-_OPTION_PARAM = {'lam': 'lambda', 'lam0': 'lambda0', 'lam_init': 'lambda_init',
-                 'window': 'window_length'}
+_OPTION_PARAM = {opt.name: opt.param_name for opt in ESTIMATOR_OPTIONS
+                 if opt.name != opt.param_name}
 
 Log = Callable[[str, str], None]
 """``log(level, text)`` with level ``'info'``, ``'warning'`` or ``'error'``."""
@@ -142,22 +159,12 @@ def structure_of(cfg: Mapping[str, Any]) -> ArxStructure:
 
 def estimator_options(cfg: Mapping[str, Any]) -> dict:
     """Return the make_estimator keyword options of a configuration (without theta0)."""
-    method = cfg['method']
-    opts = {'p0': float(cfg['p0']),
-            'trace_max': float(cfg['trace_max']) if cfg['trace_max'] > 0.0 else None}
-    if method == 'rls':
-        opts['lam'] = cfg['lambda']
-    elif method == 'wrls':
-        opts.update(lam0=cfg['lambda0'], lam_init=cfg['lambda_init'])
-    elif method == 'awrls':
-        opts.update(rho=cfg['rho'], adf_order=cfg['adf_order'],
-                    adf_formula=cfg['adf_formula'])
-    elif method == 'kalman':
-        opts.update(q=cfg['q'], r2=cfg['r2'])
-    elif method == 'ngrad':
-        opts['gamma'] = cfg['gamma']
-    elif method == 'window':
-        opts['window'] = cfg['window_length']
+    opts = {}
+    for opt in schema_options(cfg['method']):
+        value = cfg[opt.param_name]
+        if opt.name == 'trace_max':
+            value = float(value) if value > 0.0 else None
+        opts[opt.name] = value
     return opts
 
 
@@ -200,6 +207,10 @@ def config_problem(cfg: Mapping[str, Any]) -> Optional[str]:
         reason = check(cfg[name])
         if reason:
             return f'{name}: {reason}'
+    for opt in ESTIMATOR_OPTIONS:
+        reason = option_problem(opt, cfg[opt.param_name])
+        if reason:
+            return reason
     if cfg['whiteness_window'] <= 4 * cfg['whiteness_lags']:
         return (f'whiteness_window ({cfg["whiteness_window"]}) must be > 4 whiteness_lags '
                 f'({4 * cfg["whiteness_lags"]}) for the whiteness test')

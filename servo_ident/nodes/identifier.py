@@ -47,10 +47,11 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from servo_ident import recording
-from servo_ident.estimation.adf import ADF_FORMULAS, ADF_ORDERS
-from servo_ident.estimation.methods import METHODS
+from servo_ident.estimation.methods import METHODS, option_owners
 from servo_ident.loop import estimate as model
-from servo_ident.loop.identifier import config_problem, DEFAULTS, IdentifierCore, Report, Step
+from servo_ident.loop.identifier import (config_problem, DEFAULTS, ESTIMATOR_OPTIONS,
+                                         IdentifierCore, option_default, option_problem,
+                                         Report, Step)
 from servo_ident.nodes import common
 # (flake8-import-order sorts servo_ident alphabetically among the third-party packages)
 from std_msgs.msg import Float64, Float64MultiArray, Int32, MultiArrayDimension
@@ -59,6 +60,32 @@ from std_srvs.srv import SetBool, Trigger
 FIELDS = ('position', 'velocity', 'effort')
 
 Spec = common.ParamSpec
+
+
+def estimator_spec(opt) -> common.ParamSpec:
+    """
+    Return the parameter of one estimator option, from its schema (docs/estimators.md).
+
+    The methods that take it prefix the text; the range is the schema's (a ROS range where
+    both ends are finite, the on-set check everywhere).
+    """
+    owners = option_owners(opt.name)
+    where = '' if set(owners) == set(METHODS) else ', '.join(owners) + ': '
+    unit = f' [{opt.unit}]' if opt.unit and opt.unit != '1' else ''
+    doc = opt.doc.replace('None: off', '0 = off')   # a parameter cannot be None
+    doc = doc if where else doc[:1].upper() + doc[1:]
+    text = f'{where}{doc}{unit}. Range {opt.interval}.'
+
+    def check(value, opt=opt) -> Optional[str]:
+        reason = option_problem(opt, value)
+        return reason.split(' ', 1)[1] if reason and reason.startswith(opt.param_name + ' ') \
+            else reason
+
+    bounded = opt.low is not None and opt.high is not None and opt.kind != 'choice'
+    return Spec(opt.param_name, option_default(opt), text, opt.low if bounded else None,
+                opt.high if bounded else None, opt.choices, check=check)
+
+
 SPECS = (
     Spec('order', 3, 'ARX order n: na = nb = n unless na / nb are set.', 1, 20),
     Spec('na', 0, 'Number of a coefficients (output lags); 0 = use order.', 0, 20),
@@ -68,26 +95,10 @@ SPECS = (
          "forgetting, wrls = the paper's time-varying factor, awrls = adaptive directional "
          "forgetting (the paper's AWRLS), kalman = random-walk Kalman filter, ngrad = "
          'normalised gradient, window = fixed-window least squares.', choices=METHODS),
-    Spec('lambda', 1.0, 'rls: constant forgetting factor lambda in (0, 1].', 0.0, 1.0),
-    Spec('lambda0', 0.99, 'wrls: lambda_t = lambda0 lambda_{t-1} + (1 - lambda0).', 0.0, 1.0),
-    Spec('lambda_init', 0.95, 'wrls: starting factor lambda_0.', 0.0, 1.0),
-    Spec('rho', 0.99, 'awrls: constant rho of kappa = (1 + rho) ln(1 + xi), near 1.', 0.0,
-         10.0),
-    Spec('adf_order', 'delayed', 'awrls: order of the forgetting update; delayed = the '
-         "paper's eq. (6), current = Kulhavy's original.", choices=ADF_ORDERS),
-    Spec('adf_formula', 'book', "awrls: factor formula; book = Bobal et al.'s listing, "
-         "kulhavy = Kulhavy's thesis form.", choices=ADF_FORMULAS),
-    Spec('q', 1e-6, 'kalman: random-walk variance of each parameter per sample.', 0.0, 1e3),
-    Spec('r2', 1.0, 'kalman: measurement noise variance.', 0.0, 1e12),
-    Spec('gamma', 0.5, 'ngrad: step size in (0, 2).', 0.0, 2.0),
-    Spec('window_length', 200, 'window: number of samples of the least-squares window '
-         '(>= na + nb).', 1, 1_000_000),
-    Spec('p0', 1e6, 'Initial covariance P0 = p0 I (> 0; 1e3 to 1e9 typical).', 0.0, 1e15),
+    *(estimator_spec(opt) for opt in ESTIMATOR_OPTIONS),
     common.TypedArraySpec('theta0', [], 'Initial estimate [a1..a_na, b1..b_nb] (na + nb '
                           'doubles); empty = zeros.',
                           array_type=Parameter.Type.DOUBLE_ARRAY),
-    Spec('trace_max', 0.0, 'Bound on trace(P): P is scaled down when it grows beyond it '
-         '(anti wind-up); 0 = off. Not for ngrad / window.', 0.0, 1e15),
     Spec('enabled', True, 'Adapt the estimate; false freezes theta and P while the node '
          'keeps predicting and publishing (also via the ~/enable service).'),
     Spec('whiteness_window', 500, 'Sliding window of a-priori errors for the whiteness '
