@@ -172,3 +172,17 @@ def by_name(options: Tuple[Option, ...]) -> dict:
             raise ValueError(f'option {opt.name!r} declared twice')
         table[opt.name] = opt
     return table
+
+
+def number_list_problem(value, empty: str) -> Optional[str]:
+    """
+    Return why ``value`` is not a list of finite numbers, or None (also for None).
+
+    ``empty`` says what an empty list means, for the reason (``'zeros'``, ``'none'``).
+    """
+    if value is None:
+        return None
+    if isinstance(value, (str, bytes)) or not all(
+            _is_real(x) and math.isfinite(x) for x in value):
+        return f'must be a list of finite numbers (empty = {empty}), got {value!r}'
+    return None

@@ -62,6 +62,7 @@ from servo_ident.estimation.order_bank import OrderBank
 from servo_ident.estimation.pairing import StampPairer
 from servo_ident.estimation.regressor import ArxStructure
 from servo_ident.loop.estimate import ModelEstimate
+from servo_ident.options import number_list_problem
 from servo_ident.state_file import load_state, save_state, set_aside, StateFileError
 
 STATE_KIND = 'identifier'
@@ -121,13 +122,7 @@ def _positive(v: float) -> Optional[str]:
 
 
 def _numbers(v: Any) -> Optional[str]:
-    if v is None:
-        return None
-    if isinstance(v, (str, bytes)) or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-            for x in v):
-        return f'must be a list of finite numbers (empty = zeros), got {v!r}'
-    return None
+    return number_list_problem(v, 'zeros')
 
 
 def _orders(v: Any) -> Optional[str]:

@@ -114,10 +114,46 @@ class ArraySpec(ParamSpec):
         return desc
 
 
+@dataclass(frozen=True)
+class TypedArraySpec(ParamSpec):
+    """
+    An array ParamSpec declared with a static type, so that it has one even when empty.
+
+    ``array_type`` is ``Parameter.Type.DOUBLE_ARRAY`` or ``INTEGER_ARRAY``: ``ros2 param
+    describe`` shows it, ``ros2 param get`` prints a typed value and a dumped ``[]`` loads
+    back (see :func:`declare` and :func:`coerce_typed_arrays`).
+    """
+
+    array_type: Parameter.Type = Parameter.Type.DOUBLE_ARRAY
+
+    def refuse(self, value: Any) -> Optional[str]:
+        """Return why ``value`` is refused; None (declared, not set yet) passes."""
+        return None if value is None else super().refuse(value)
+
+
 def declare(node: Node, specs: Iterable[ParamSpec]) -> None:
-    """Declare every spec on ``node`` (overrides from YAML / ``cli_args`` apply)."""
+    """
+    Declare every spec on ``node`` (overrides from YAML / ``cli_args`` apply).
+
+    A :class:`TypedArraySpec` is declared with its static type.
+
+    An override of ``[]`` (a params file, a dump) arrives untyped; such a parameter is set to
+    its typed default. A pre-set callback (:func:`coerce_typed_arrays`) types later sets.
+    """
+    specs = list(specs)
+    typed = {s.name: s for s in specs if isinstance(s, TypedArraySpec)}
     for spec in specs:
-        node.declare_parameter(spec.name, spec.default, spec.descriptor())
+        if spec.name not in typed:
+            node.declare_parameter(spec.name, spec.default, spec.descriptor())
+            continue
+        param = node.declare_parameter(spec.name, spec.array_type, spec.descriptor())
+        if param.type_ == Parameter.Type.NOT_SET:
+            result = node.set_parameters([Parameter(spec.name, spec.array_type,
+                                                    list(spec.default))])[0]
+            if not result.successful:
+                raise ValueError(result.reason)
+    if typed:
+        node.add_pre_set_parameters_callback(lambda params: coerce_typed_arrays(typed, params))
 
 
 def on_set_validator(specs: Iterable[ParamSpec],
@@ -403,59 +439,6 @@ def destroy(*nodes: Node) -> None:
 def one_line(exc: BaseException) -> str:
     """Return an exception's message on one line."""
     return ' '.join(str(exc).split()) or type(exc).__name__
-
-
-@dataclass(frozen=True)
-class TypedArraySpec(ParamSpec):
-    """
-    An array ParamSpec declared with a static type, so that it has one even when empty.
-
-    ``array_type`` is ``Parameter.Type.DOUBLE_ARRAY`` or ``INTEGER_ARRAY``: ``ros2 param
-    describe`` shows it, ``ros2 param get`` prints a typed value and a dumped ``[]`` loads
-    back (see :func:`configure_typed` and :func:`coerce_typed_arrays`).
-    """
-
-    array_type: Parameter.Type = Parameter.Type.DOUBLE_ARRAY
-
-    def refuse(self, value: Any) -> Optional[str]:
-        """Return why ``value`` is refused; None (declared, not set yet) passes."""
-        return None if value is None else super().refuse(value)
-
-
-def declare_typed(node: Node, specs: Iterable[ParamSpec]) -> None:
-    """
-    Like :func:`declare`, declaring each :class:`TypedArraySpec` with its static type.
-
-    An override of ``[]`` (a params file, a dump) arrives untyped; such a parameter is set to
-    its typed default. A pre-set callback (:func:`coerce_typed_arrays`) types later sets.
-    """
-    specs = list(specs)
-    typed = {s.name: s for s in specs if isinstance(s, TypedArraySpec)}
-    for spec in specs:
-        if spec.name not in typed:
-            node.declare_parameter(spec.name, spec.default, spec.descriptor())
-            continue
-        param = node.declare_parameter(spec.name, spec.array_type, spec.descriptor())
-        if param.type_ == Parameter.Type.NOT_SET:
-            result = node.set_parameters([Parameter(spec.name, spec.array_type,
-                                                    list(spec.default))])[0]
-            if not result.successful:
-                raise ValueError(result.reason)
-    if typed:
-        node.add_pre_set_parameters_callback(lambda params: coerce_typed_arrays(typed, params))
-
-
-def configure_typed(node: Node, specs: Sequence[ParamSpec],
-                    cross_check: Callable[[Mapping[str, Any]], Optional[str]],
-                    config_problem: Callable[[Mapping[str, Any]], Optional[str]]) -> dict:
-    """Like :func:`configure`, with the arrays declared by :func:`declare_typed`."""
-    node.add_on_set_parameters_callback(on_set_validator(specs, cross_check=cross_check))
-    declare_typed(node, specs)
-    cfg = values(node, specs)
-    problem = config_problem(cfg)
-    if problem:
-        raise ValueError(problem)
-    return cfg
 
 
 def coerce_typed_arrays(typed: Mapping[str, 'TypedArraySpec'],

@@ -161,8 +161,8 @@ class Identifier(Node):
         super().__init__('identifier', **kwargs)
         self._ready = False
         self._closed = False
-        cfg = common.configure_typed(self, SPECS, self._cross_check,
-                                     lambda c: config_problem(core_config(c)))
+        cfg = common.configure(self, SPECS, self._cross_check,
+                               lambda c: config_problem(core_config(c)))
         self._cfg = cfg
         self.n_malformed = 0
         self._n_received = 0

@@ -85,7 +85,7 @@ class Miac(Node):
         super().__init__('miac', **kwargs)
         self._core: Optional[MiacCore] = None
         self.add_on_set_parameters_callback(common.on_set_validator(SPECS, self._cross_check))
-        common.declare_typed(self, SPECS)
+        common.declare(self, SPECS)
         cfg = common.values(self, SPECS)
         if cfg['sync'] == 'auto':
             cfg['sync'] = 'lockstep' if self.get_parameter('use_sim_time').value else 'realtime'

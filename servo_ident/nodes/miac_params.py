@@ -27,6 +27,7 @@ from servo_ident.control.pole_placement import STRUCTURES
 from servo_ident.control.tuning import RULES
 from servo_ident.loop.miac import INTEGRATING, MODES, TUNINGS
 from servo_ident.nodes import common
+from servo_ident.options import number_list_problem
 from servo_ident.reference import DITHERS, SHAPES
 
 
@@ -42,13 +43,7 @@ def _frequencies(v: Any) -> Optional[str]:
 
 
 def _numbers(v: Any) -> Optional[str]:
-    if v is None:
-        return None
-    if isinstance(v, (str, bytes)) or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-            for x in v):
-        return f'must be a list of finite numbers (empty = none), got {v!r}'
-    return None
+    return number_list_problem(v, 'none')
 
 
 Spec = common.ParamSpec
