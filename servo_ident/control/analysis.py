@@ -131,7 +131,29 @@ def stability_margins(model: ArxModel, design: Design) -> Margins:
     the phase crossover at the Nyquist frequency ``z = -1`` where ``L`` is real; the delay
     margin is ``PM / w_gc`` at the gain crossover that sets the phase margin.
     """
-    loop = loop_tf(model, design)
+    poles = poly_roots(design_polynomial(model, design))
+    radius = float(np.max(np.abs(poles))) if poles.size else 0.0
+    return loop_margins(loop_tf(model, design), radius)
+
+
+def plant_margins(plant: control.TransferFunction, design: Design) -> Margins:
+    """
+    Return the :class:`Margins` of ``design`` on any discrete ``plant`` (dt = design T0).
+
+    As :func:`stability_margins`; the closed-loop poles are those of ``L / (1 + L)``
+    (python-control ``feedback``), e.g. for the sampled linearised plant.
+    """
+    if not math.isclose(float(plant.dt), design.T0, rel_tol=1e-12):
+        raise ValueError(f'plant dt {plant.dt!r} and design T0 {design.T0!r} differ')
+    loop = controller_tf(design) * control.tf(plant)
+    poles = np.atleast_1d(control.poles(control.feedback(loop, 1)))
+    radius = float(np.max(np.abs(poles))) if poles.size else 0.0
+    return loop_margins(loop, radius)
+
+
+def loop_margins(loop: control.TransferFunction, radius: float) -> Margins:
+    """Return the :class:`Margins` of the discrete open loop ``loop`` (closed-loop radius)."""
+    T0 = float(loop.dt)
     gm, pm, _, wpc, wgc, _ = control.stability_margins(loop)
     gm, pm, wpc, wgc = (float(v) for v in (gm, pm, wpc, wgc))
     # At the Nyquist frequency L(-1) is real; python-control's crossing search stops short
@@ -139,17 +161,15 @@ def stability_margins(model: ArxModel, design: Design) -> Margins:
     l_nyq = complex(loop(-1.0)).real
     gm_nyq = -1.0 / l_nyq if math.isfinite(l_nyq) and l_nyq < 0.0 else math.inf
     if gm_nyq < (gm if math.isfinite(gm) else math.inf):
-        gm, wpc = -1.0 / l_nyq, math.pi / model.T0
+        gm, wpc = -1.0 / l_nyq, math.pi / T0
     if math.isfinite(pm) and math.isfinite(wgc) and wgc > 0.0:
         dm = math.radians(pm) / wgc
     else:
         dm = math.inf
-    poles = poly_roots(design_polynomial(model, design))
-    radius = float(np.max(np.abs(poles))) if poles.size else 0.0
     gm_db = 20.0 * math.log10(gm) if gm > 0.0 and math.isfinite(gm) else (
         math.inf if gm == math.inf else math.nan)
     return Margins(gain_margin=gm, gain_margin_db=gm_db, phase_margin=pm, delay_margin=dm,
-                   delay_margin_samples=dm / model.T0, phase_crossover=wpc,
+                   delay_margin_samples=dm / T0, phase_crossover=wpc,
                    gain_crossover=wgc, stable=radius < 1.0, spectral_radius=radius)
 
 

@@ -23,9 +23,13 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
+from servo_ident.loop.miac import model_design, structure_of
+from servo_ident.demo.check_figures import write_check_figures
 from servo_ident.demo.figures import write_figures
-from servo_ident.demo.metrics import summarise, timing
-from servo_ident.demo.runners import run_cores, run_in_process, run_processes
+from servo_ident.demo.metrics import metrics, oracle_ratios, summarise, timing
+from servo_ident.demo.model_check import margins, model_fit, step_responses
+from servo_ident.demo.oracle import floor_theta, oracle_theta, redesign_events, true_plants
+from servo_ident.demo.runners import node_config, run_cores, run_in_process, run_processes
 from servo_ident.demo.scenarios import (BASELINE_MODELS, COLUMNS, DEFAULT_PARAMS, demo_settings,
                                         DemoError, RUNNERS, SCENARIO_TEXT, SCENARIOS,
                                         unique_domain_id)
@@ -108,9 +112,10 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
         raise DemoError('--bag records what the nodes publish: use --runner nodes or processes')
     if bag is not None and bag.exists():
         raise DemoError(f'bag {bag} exists already: give a new path')
-    bags = {0: bag, 1: None if bag is None else bag / 'fixed_pid'}
+    bags = {0: bag, 1: None if bag is None else bag / 'fixed_pid',
+            2: None if bag is None else bag / 'oracle'}
 
-    def run(label, overrides, domain_offset):
+    def run(label, overrides, domain_offset, miac_events=None):
         if processes:
             return run_processes(label, params_file, duration, change_time, change, overrides,
                                  progress=progress, log_dir=out / 'logs',
@@ -118,10 +123,12 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
                                  bag=bags[domain_offset])
         if runner == 'cores':
             return run_cores(label, params_file, duration, change_time, change, overrides,
-                             progress=progress)
+                             progress=progress, miac_events=miac_events)
         return run_in_process(label, params_file, duration, change_time, change, overrides,
                               progress=progress, verbose=verbose, bag=bags[domain_offset],
-                              **dict(runner_options or {}))
+                              miac_events=miac_events, **dict(runner_options or {}))
+
+    truth = _truth(params_file, change)
 
     miac = run('MIAC', {'tuning': 'adaptive'}, 0)
     if baseline_model == 'last':
@@ -133,6 +140,12 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
     fixed = run('fixed PID', {'tuning': 'model',
                               'model_theta': [float(v) for v in theta_nominal]}, 1)
     miac.label, fixed.label = 'miac', 'fixed'
+    oracle = None
+    if not processes:       # --processes: no run-time redesign of the MIAC process (yet)
+        oracle = run('oracle', {'tuning': 'model', 'model_theta': [
+            float(v) for v in truth['oracle']['before']]}, 2,
+            redesign_events(change_time, truth['oracle']['after'], change))
+        oracle.label = 'oracle'
     import yaml
     with open(params_file) as f:
         doc = yaml.safe_load(f) or {}
@@ -144,6 +157,37 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
     summary['identified_theta']['nominal_from'] = (
         'last estimate before the change' if baseline_model == 'last' else
         f'mean estimate over [{change_time / 2.0:g}, {change_time:g}) s')
+    runs = {'miac': miac, 'fixed': fixed}
+    if oracle is not None:
+        runs['oracle'] = oracle
+        summary['oracle'] = metrics(oracle, change_time, duration)
+        summary.update(oracle_ratios(summary['miac'], summary['fixed'], summary['oracle']))
+    else:
+        summary['oracle'] = None
+        summary['oracle_skipped'] = ('--processes: the oracle needs a run-time redesign of '
+                                     'the MIAC; use --runner cores or nodes')
+    summary['oracle_model'] = {
+        'reduction': 'linearised plant (piston at rest at the reference offset) ZOH-sampled, '
+                     'pole-zero pairs closer than common_factor_tol cancelled, then fitted '
+                     'over the band (Sanathanan-Koerner; servo_ident.demo.oracle)',
+        'operating_position': truth['position'],
+        'theta_before': [float(v) for v in truth['oracle']['before']],
+        'theta_after': [float(v) for v in truth['oracle']['after']]}
+    references = {'floor': truth['floor'], 'oracle': truth['oracle']}
+    fit = model_fit(miac, truth['plants'], truth['structure'], truth['T0'], change_time,
+                    duration, references)
+    summary['model_fit'] = fit
+    summary['model_error_norm'] = fit['norm']
+    summary['model_error_before'] = fit['model_error_before']
+    summary['model_error_after'] = fit['model_error_after']
+    designs = {name: tr.extra.get('design') for name, tr in runs.items()}
+    designs['fixed'] = designs['fixed'] or model_design({**truth['miac_cfg'], 'model_theta': [
+        float(v) for v in theta_nominal]})
+    designs = {k: v for k, v in designs.items() if v is not None}
+    summary['margins'] = margins(runs, designs, truth['plants']['after'], truth['structure'],
+                                 truth['T0'])
+    summary['margins']['models'] = ("identified: the run's last estimate; true: the "
+                                    'linearised plant after the change, ZOH-sampled')
     if figures:
         where = {'nodes': 'nodes in one process', 'cores': 'cores',
                  'processes': 'three processes'}[runner]
@@ -155,21 +199,47 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
 
         summary['figures'] = [p.name for p in write_figures(miac, fixed, out, change_time,
                                                             title)]
+        steps = step_responses(designs, truth['plants']['after'], truth['T0'])
+        summary['figures'] += [p.name for p in write_check_figures(
+            out, fit, truth['plants'], {'best ARX (floor)': truth['floor'],
+                                        'oracle model': truth['oracle']},
+            truth['structure'], truth['T0'], steps)]
     keep = [i for i, c in enumerate(COLUMNS) if c != 'cost_us']
     np.savez_compressed(out / 'traces.npz', columns=np.array([COLUMNS[i] for i in keep]),
                         theta_labels=np.array(miac.theta_labels),
-                        **{f'{tr.label}_{part}': _part(tr, part, keep) for tr in (miac, fixed)
+                        **{f'{tr.label}_{part}': _part(tr, part, keep)
+                           for tr in runs.values()
                            for part in ('state', 'theta_k', 'theta', 'lam', 'error')})
     with open(out / 'summary.json', 'w') as f:
         json.dump(summary, f, indent=2, default=_json_default)
         f.write('\n')
-    times = {'runner': runner, 'miac': timing(miac), 'fixed': timing(fixed)}
+    times = {'runner': runner, **{name: timing(tr) for name, tr in runs.items()}}
     with open(out / 'timing.json', 'w') as f:
         json.dump(times, f, indent=2, default=_json_default)
         f.write('\n')
     summary['_timing'] = times
-    summary['_traces'] = (miac, fixed)
+    summary['_traces'] = tuple(runs.values())
     return summary
+
+
+def _truth(params_file: Path, change: Mapping[str, float]) -> Dict[str, Any]:
+    """
+    Return the true plant before and after the change and its ARX reductions.
+
+    The linearisation at the reference offset, at rest (servo_ident.demo.oracle); ``floor``:
+    the best ARX of the identified structure, ``oracle``: the oracle run's models.
+    """
+    plant_cfg = node_config(params_file, 'plant')
+    miac_cfg = node_config(params_file, 'miac', {'tuning': 'model'})
+    structure, T0 = structure_of(miac_cfg), float(miac_cfg['sample_time'])
+    position = float(miac_cfg['reference_offset'])
+    before, after = true_plants(plant_cfg, change, position)
+    plants = {'before': before, 'after': after}
+    tol = float(miac_cfg['common_factor_tol'])
+    return {'plants': plants, 'structure': structure, 'T0': T0, 'position': position,
+            'miac_cfg': miac_cfg,
+            'floor': {k: floor_theta(p, structure, T0) for k, p in plants.items()},
+            'oracle': {k: oracle_theta(p, structure, T0, tol=tol) for k, p in plants.items()}}
 
 
 def _part(trace, part: str, state_columns: List[int]) -> np.ndarray:
@@ -202,6 +272,35 @@ def report_lines(summary: Mapping[str, Any]) -> List[str]:
                  f'(target <= 1.1: {"met" if acc["before_within_10_percent"] else "NOT met"})')
     lines.append(f'after: fixed / MIAC = {summary["ratio_after_fixed_over_miac"]:.3f} '
                  f'(target >= 2: {"met" if acc["after_at_most_half_of_fixed"] else "NOT met"})')
+    r = summary.get('ratios_over_oracle')
+    if r:
+        ok = summary['acceptance_oracle']
+        lines.append(f'over the oracle (true plant, same rule): MIAC {r["miac_before"]:.3f} '
+                     f'before, {r["miac_after"]:.3f} after (target <= 1.1: '
+                     f'{"met" if ok["miac_within_10_percent_before"] else "NOT met"}, '
+                     f'{"met" if ok["miac_within_10_percent_after"] else "NOT met"}); '
+                     f'fixed {r["fixed_before"]:.3f} before, {r["fixed_after"]:.3f} after')
+    fit = summary.get('model_fit')
+    if fit:
+        def pct(v):
+            return 'n/a' if v is None else f'{100.0 * v:.1f} %'
+        lines.append(f'model error vs linearised plant (relative, 0.1-20 Hz): '
+                     f'{pct(fit["model_error_before"])} before, '
+                     f'{pct(fit["model_error_after"])} after (best ARX '
+                     f'{pct(fit["floor_error_before"])} / {pct(fit["floor_error_after"])}, '
+                     f'oracle model {pct(fit["oracle_error_before"])} / '
+                     f'{pct(fit["oracle_error_after"])})')
+    for run, marg in (summary.get('margins') or {}).items():
+        if not isinstance(marg, dict):
+            continue
+        parts = []
+        for model in ('identified', 'true'):
+            mm = marg.get(model)
+            if mm:
+                gm, pm, dm = mm['gain_margin_db'], mm['phase_margin'], mm['delay_margin']
+                parts.append(f'{model}: GM {_num(gm, "dB")}, PM {_num(pm, "deg")}, '
+                             f'DM {_num(None if dm is None else 1e3 * dm, "ms")}')
+        lines.append(f'margins {run}: ' + '; '.join(parts))
     lines.append(f'MIAC stable throughout: {acc["stable_throughout"]}; gain sets applied that '
                  f'the model predicted unstable: {m.get("unstable_applied_cycles", "n/a")}')
     t = summary.get('_timing', {}).get('miac')
@@ -216,6 +315,10 @@ def report_lines(summary: Mapping[str, Any]) -> List[str]:
             lines.append(f'WARNING: {run} run: {timeouts} lockstep timeouts: the plant held a '
                          'command, and each one delays every later command by a sample')
     return lines
+
+
+def _num(v, unit: str) -> str:
+    return 'inf' if v is None else f'{v:.3g} {unit}'
 
 
 def run_cli(args: argparse.Namespace) -> int:

@@ -110,6 +110,23 @@ def summarise(miac: Trace, fixed: Trace, *, change_time: float, duration: float,
     }
 
 
+def oracle_ratios(miac: Mapping[str, Any], fixed: Mapping[str, Any],
+                  oracle: Mapping[str, Any]) -> Dict[str, Any]:
+    """
+    Return MIAC/oracle and fixed/oracle tracking RMS before and after the change.
+
+    ``miac``, ``fixed``, ``oracle``: :func:`metrics` of the runs; the goal is MIAC/oracle
+    <= 1.1 in both phases (``acceptance_oracle``).
+    """
+    ratios = {f'{name}_{phase}': run[f'tracking_rms_{phase}'] / oracle[f'tracking_rms_{phase}']
+              for name, run in (('miac', miac), ('fixed', fixed))
+              for phase in ('before', 'after')}
+    return {'ratios_over_oracle': ratios,
+            'acceptance_oracle': {
+                'miac_within_10_percent_before': bool(ratios['miac_before'] <= 1.1),
+                'miac_within_10_percent_after': bool(ratios['miac_after'] <= 1.1)}}
+
+
 def timing(trace: Trace) -> Dict[str, Any]:
     """
     Return the wall-time figures of one run: loop rate and per-cycle cost.

@@ -69,7 +69,8 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
                    progress: bool = False, context=None, executor=None,
                    hook: Optional[Callable[[int, Dict[str, Any]], None]] = None,
                    domain_id: Optional[int] = None, verbose: bool = True,
-                   bag: Optional[os.PathLike] = None) -> Trace:
+                   bag: Optional[os.PathLike] = None,
+                   miac_events: Optional[Mapping[float, Mapping[str, Any]]] = None) -> Trace:
     """
     Run one scenario with the three nodes in this process, lockstep; return its Trace.
 
@@ -78,8 +79,9 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
     after every executor step with the plant's sample index and the nodes by name
     (``plant``, ``identifier``, ``miac``, ``recorder``): tests stop the identifier with it.
     ``verbose=False`` keeps the nodes' INFO messages off stderr. ``bag``: one rosbag2 of
-    every node's output (the nodes' shared ``record`` path). The nodes are destroyed
-    before returning.
+    every node's output (the nodes' shared ``record`` path). ``miac_events``: ``{t:
+    parameters}``, set on the MIAC node at the sample ``t`` (the oracle's redesign). The
+    nodes are destroyed before returning.
     """
     import rclpy
     from rclpy.context import Context
@@ -122,9 +124,15 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
         bar = _Progress(n_total, label, progress)
         last_k, last_wall = -1, time.monotonic()
         changed = False
+        pending = sorted((int(round(t / ts)), dict(v)) for t, v in (miac_events or {}).items())
         while plant.stand.k <= n_total:
             executor.spin_once(timeout_sec=0.05)
             k = plant.stand.k
+            while pending and k >= pending[0][0]:
+                results = nodes['miac'].set_parameters(_parameters(pending.pop(0)[1]))
+                bad = [r.reason for r in results if not r.successful]
+                if bad:
+                    raise DemoError(f'{label}: MIAC reconfiguration refused: {bad[0]}')
             if k_change is not None and not changed and k >= k_change:
                 results = plant.set_parameters(_parameters(change))
                 bad = [r.reason for r in results if not r.successful]
@@ -144,7 +152,9 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
         bar.close(len(recorder.rows))
-        return recorder.trace(label, change_time if change else math.nan, duration)
+        trace = recorder.trace(label, change_time if change else math.nan, duration)
+        trace.extra['design'] = nodes['miac'].core.design
+        return trace
     finally:
         _teardown([nodes.get(name) for name in ('miac', 'identifier', 'plant', 'recorder_node')],
                   executor, own)
@@ -349,13 +359,16 @@ def node_config(params_file: os.PathLike, node: str,
 
 def run_cores(label: str, params_file: os.PathLike, duration: float, change_time: float,
               change: Mapping[str, float], miac_overrides: Mapping[str, Any], *,
-              progress: bool = False) -> Trace:
+              progress: bool = False,
+              miac_events: Optional[Mapping[float, Mapping[str, Any]]] = None) -> Trace:
     """
     Run one scenario through the cores alone (:func:`servo_ident.loop.lockstep.run_lockstep`).
 
     The same configuration as :func:`run_in_process` (each node's section of
     ``params_file``, the plant in lockstep), and the same result: the nodes select their
     inputs by stamp, so they compute what the cores compute here, bit for bit (a test).
+    ``miac_events``: ``{t: parameters}`` given to the MIAC core before the sample ``t`` is
+    read (with the plant change when ``t`` is the change time: the oracle's redesign).
     """
     from servo_ident.loop.identifier import IdentifierCore
     from servo_ident.loop.lockstep import run_lockstep
@@ -376,9 +389,14 @@ def run_cores(label: str, params_file: os.PathLike, duration: float, change_time
     ts = params.sample_time
     ts_ns = int(round(ts * 1e9))
     n_total = int(round(duration / ts))
-    events = {}
+    actions: Dict[int, list] = {}
     if change:
-        events[int(round(change_time / ts))] = lambda: change_plant(rig.stand, change)
+        actions.setdefault(int(round(change_time / ts)), []).append(
+            lambda: change_plant(rig.stand, change))
+    for t, values in (miac_events or {}).items():
+        actions.setdefault(int(round(t / ts)), []).append(
+            lambda values=dict(values): _reconfigure(miac, values, label))
+    events = {k: (lambda fs=fs: [f() for f in fs]) for k, fs in actions.items()}
     bar = _Progress(n_total, label, progress)
     start = time.monotonic()
     record = run_lockstep(rig, identifier, miac, n_total, ts_ns, events,
@@ -392,4 +410,11 @@ def run_cores(label: str, params_file: os.PathLike, duration: float, change_time
               diagnostic_status('miac: controller', 'servo', 0, '', fields).values}
     return Trace(label, record.state, record.estimate_k, record.theta, record.lam,
                  record.error, record.labels, status, wall,
-                 change_time if change else math.nan, {'plant': {}})
+                 change_time if change else math.nan, {'plant': {}, 'design': miac.design})
+
+
+def _reconfigure(miac, values: Mapping[str, Any], label: str) -> None:
+    """Reconfigure a MIAC core at run time; DemoError with the reason if it refuses."""
+    problem = miac.reconfigure(values)
+    if problem:
+        raise DemoError(f'{label}: MIAC reconfiguration refused: {problem}')
