@@ -125,7 +125,7 @@ def test_summary_has_the_oracle_with_the_keys_of_the_other_runs(summary):
 
 def test_oracle_runs_the_rule_on_the_true_models_and_redesigns_at_the_change(summary, truth):
     _, s, cfg = truth
-    oracle = next(tr for tr in summary['_traces'] if tr.label == 'oracle')
+    oracle = summary['_oracle_trace']
     assert summary['oracle']['source_fraction'] == {'model': 1.0}
     t = oracle.column('time')
     gains = np.column_stack([oracle.column(c) for c in ('kp', 'ki', 'kd')])

@@ -218,7 +218,8 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
         json.dump(times, f, indent=2, default=_json_default)
         f.write('\n')
     summary['_timing'] = times
-    summary['_traces'] = tuple(runs.values())
+    summary['_traces'] = (miac, fixed)
+    summary['_oracle_trace'] = oracle
     return summary
 
 
