@@ -841,13 +841,14 @@ def cmd_paper(args) -> int:
             'n_updates': est.n_updates, 'n_rejected': est.n_rejected, 'n_bound': est.n_bound,
             'estimates_csv': f'estimates_{method}.csv',
             '_val': val,
+            '_theta': theta[-1],
         }
     rows = _compare(args, rec, split, range(1, args.max_order + 1))
     name = Path(rec.source).name
     model = f'ARX(na={structure.na}, nb={structure.nb}, d={structure.d})'
     files = {
         'theta': 'theta.png', 'lambda': 'lambda.png', 'errors': 'errors.png',
-        'validation': 'validation.png', 'orders': 'orders.png',
+        'validation': 'validation.png', 'orders': 'orders.png', 'bode': 'bode.png',
     }
     _plot(report.plot_theta, runs, labels, out / files['theta'], reference=theta_ls,
           split=split, title=f'theta-hat of {model}, {rec.y_name} from {rec.u_name}, {name} '
@@ -865,6 +866,10 @@ def cmd_paper(args) -> int:
     _plot(report.plot_orders, rows, out / files['orders'],
           title=f'Order comparison on {name}: batch LS ARX(n, n, d={args.delay}) on samples '
                 f'{lo}..{split - 1}, residuals on {split}..{hi - 1} (paper Figs. 7-8)')
+    _plot(report.plot_bode, [('batch LS', theta_ls)] + [
+        (f'{m.upper()} (final)', results[m]['_theta']) for m in methods],
+        structure.na, structure.nb, structure.d, out / files['bode'],
+        title=f'Bode plot of the identified {model}, {name}')
     summary = {
         'command': 'paper',
         'data': _source_dict(rec),

@@ -21,7 +21,8 @@ Figures of the identification report, in the style of the seed paper.
   99 % bounds (Figs. 7-8);
 * :func:`plot_orders` - the order comparison n = 1..N (RMS, AIC, R(tau) per order);
 * :func:`plot_validation` - measured output against one-step prediction and simulation;
-* :func:`plot_identification` - one summary page of a single run (``identify --plot``).
+* :func:`plot_identification` - one summary page of a single run (``identify --plot``);
+* :func:`plot_bode` - Bode plot of identified ARX models (python-control).
 
 Figures are built as ``matplotlib.figure.Figure`` objects rendered by the Agg canvas (no
 pyplot, so importing this module changes no global backend); every function writes one PNG.
@@ -382,4 +383,33 @@ def plot_identification(run: Run, labels: Sequence[str], path: str | Path, *,
     axes[1, 1].set_title(f'R(tau) of e: {100 * test.fraction_outside:.0f} % of lags outside '
                          f'-> {verdict}', fontsize=10, loc='left')
     fig.suptitle(title or f'{run.label}', fontsize=11)
+    return _save(fig, path)
+
+
+def plot_bode(models: Sequence[tuple], na: int, nb: int, d: int, path: str | Path, *,
+              title: str = '') -> Path:
+    """
+    Plot magnitude and phase of identified ARX models ``(label, theta)`` (python-control).
+
+    The sample time of a data set is not known, so the frequency axis is normalised:
+    cycles per sample from 1e-3 to 0.45 (0.9 Nyquist), ``G(e^{j 2 pi f})`` of
+    docs/estimators.md section 1 via :func:`servo_ident.control.analysis.bode_data`.
+    """
+    from servo_ident.control.analysis import bode_data
+    from servo_ident.control.model import ArxModel
+    fig = Figure(figsize=(10, 7), layout='constrained')
+    ax_m, ax_p = fig.subplots(2, 1, sharex=True)
+    for label, theta in models:
+        f, mag, phase = bode_data(ArxModel(theta, na=na, nb=nb, d=d, T0=1.0), f_min=1e-3,
+                                  f_max=0.45, n=400)
+        ax_m.loglog(f, mag, linewidth=1.2, label=label)
+        ax_p.semilogx(f, phase, linewidth=1.2, label=label)
+    ax_m.set_ylabel('|G|')
+    ax_p.set_ylabel('phase [deg]')
+    ax_p.set_xlabel('frequency [cycles per sample]')
+    for ax in (ax_m, ax_p):
+        ax.grid(True, which='both', alpha=0.3)
+    ax_m.legend(fontsize=9)
+    if title:
+        fig.suptitle(title)
     return _save(fig, path)

@@ -119,8 +119,9 @@ def test_paper_writes_the_report_directory(tmp_path, table, capsys):
     assert 'report written to' in capsys.readouterr().out
     names = {p.name for p in out.iterdir()}
     assert names >= {'theta.png', 'lambda.png', 'errors.png', 'validation.png', 'orders.png',
-                     'summary.json', 'estimates_rls.csv', 'estimates_wrls.csv',
+                     'bode.png', 'summary.json', 'estimates_rls.csv', 'estimates_wrls.csv',
                      'estimates_awrls.csv'}
+    assert (out / 'bode.png').stat().st_size > 20000
     summary = json.loads((out / 'summary.json').read_text())
     np.testing.assert_allclose(list(summary['batch_ls']['theta'].values()), REFERENCE,
                                atol=1e-6)
