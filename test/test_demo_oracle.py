@@ -150,6 +150,7 @@ def test_model_fit_and_margins_in_the_summary(summary, truth):
         assert summary[f'model_error_{phase}'] == pytest.approx(
             model_error(theta, s, T0, plant), rel=1e-12)
         assert 0.0 < fit[f'floor_error_{phase}'] < fit[f'oracle_error_{phase}']
+        assert math.isfinite(fit[f'batch_ls_error_{phase}'])
     assert fit['window_before'] == [1.5, 3.0] and fit['window_after'] == [5.0, 6.0]
     for run in ('miac', 'fixed', 'oracle'):
         for model in ('identified', 'true'):

@@ -53,7 +53,8 @@ def write_check_figures(out_dir: Path, fit: Mapping[str, Any], plants: Mapping[s
     f = omega / (2.0 * np.pi)
     resp = _responses(fit, plants, references, structure, T0, omega)
     styles = {'linearised plant': ('k', '-'), 'identified (MIAC run, mean)': ('C0', '-'),
-              'best ARX (floor)': ('C1', '--'), 'oracle model': ('C2', ':')}
+              'best ARX (floor)': ('C1', '--'), 'oracle model': ('C2', ':'),
+              'batch LS, same samples': ('C4', '-.')}
     paths = []
 
     fig = Figure(figsize=(12, 6), layout='constrained')

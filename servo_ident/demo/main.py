@@ -27,7 +27,8 @@ from servo_ident.loop.miac import model_design, structure_of
 from servo_ident.demo.check_figures import write_check_figures
 from servo_ident.demo.figures import write_figures
 from servo_ident.demo.metrics import metrics, oracle_ratios, summarise, timing
-from servo_ident.demo.model_check import margins, model_fit, step_responses
+from servo_ident.demo.model_check import (batch_ls_thetas, margins, model_fit,
+                                          step_responses)
 from servo_ident.demo.oracle import floor_theta, oracle_theta, redesign_events, true_plants
 from servo_ident.demo.runners import node_config, run_cores, run_in_process, run_processes
 from servo_ident.demo.scenarios import (BASELINE_MODELS, COLUMNS, DEFAULT_PARAMS, demo_settings,
@@ -174,6 +175,9 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
         'theta_before': [float(v) for v in truth['oracle']['before']],
         'theta_after': [float(v) for v in truth['oracle']['after']]}
     references = {'floor': truth['floor'], 'oracle': truth['oracle']}
+    batch = batch_ls_thetas(miac, truth['structure'], change_time, duration)
+    if batch is not None:
+        references['batch_ls'] = batch
     fit = model_fit(miac, truth['plants'], truth['structure'], truth['T0'], change_time,
                     duration, references)
     summary['model_fit'] = fit
@@ -202,7 +206,8 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
         steps = step_responses(designs, truth['plants']['after'], truth['T0'])
         summary['figures'] += [p.name for p in write_check_figures(
             out, fit, truth['plants'], {'best ARX (floor)': truth['floor'],
-                                        'oracle model': truth['oracle']},
+                                        'oracle model': truth['oracle'],
+                                        **({'batch LS, same samples': batch} if batch else {})},
             truth['structure'], truth['T0'], steps)]
     keep = [i for i, c in enumerate(COLUMNS) if c != 'cost_us']
     np.savez_compressed(out / 'traces.npz', columns=np.array([COLUMNS[i] for i in keep]),
@@ -290,7 +295,9 @@ def report_lines(summary: Mapping[str, Any]) -> List[str]:
                      f'{pct(fit["model_error_after"])} after (best ARX '
                      f'{pct(fit["floor_error_before"])} / {pct(fit["floor_error_after"])}, '
                      f'oracle model {pct(fit["oracle_error_before"])} / '
-                     f'{pct(fit["oracle_error_after"])})')
+                     f'{pct(fit["oracle_error_after"])}, batch LS of the same samples '
+                     f'{pct(fit.get("batch_ls_error_before"))} / '
+                     f'{pct(fit.get("batch_ls_error_after"))})')
     for run, marg in (summary.get('margins') or {}).items():
         if not isinstance(marg, dict):
             continue

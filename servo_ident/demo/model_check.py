@@ -19,8 +19,8 @@ The demo's checks against the truth: identified model vs plant, and the final lo
   (``[change / 2, change)``) and after it (``[change + 2 s, end)``) against the linearised
   plant of that phase, in the relative norm of
   :func:`servo_ident.control.reduction.model_error` (RMS of ``|G_id / G_true - 1|`` over 200
-  log-spaced points, 0.1-20 Hz); with the floor (the best ARX of the structure) and the
-  oracle's model on the same scale.
+  log-spaced points, 0.1-20 Hz); with the floor (the best ARX of the structure), the
+  oracle's model and the batch least squares of the same samples on the same scale.
 * :func:`margins` - gain, phase and delay margin (docs/tuning.md; python-control) of each
   run's final controller with its run's last identified model and with the true (changed)
   plant.
@@ -74,6 +74,29 @@ def model_fit(miac: Trace, plants: Mapping[str, Any], structure: ArxStructure, T
         for name, thetas in references.items():
             out[f'{name}_error_{phase}'] = model_error(thetas[phase], structure, T0,
                                                        plants[phase])
+    return out
+
+
+def batch_ls_thetas(trace: Trace, structure: ArxStructure, change_time: float,
+                    duration: float) -> Optional[Dict[str, np.ndarray]]:
+    """
+    Return the batch least-squares ARX of the run's own data in each settled phase.
+
+    The command and the measured position of ``trace`` over the windows of
+    :func:`settled_windows`: what the equation-error ARX criterion gives on these closed-loop
+    samples without forgetting - it tells a recursive estimator's error apart from the
+    criterion's bias under measurement noise. None when a window is too short.
+    """
+    from servo_ident.estimation.validation import arx_least_squares
+    t = trace.column('time')
+    u, y = trace.column('command'), trace.column('position')
+    out = {}
+    for phase, (t0, t1) in settled_windows(change_time, duration).items():
+        try:
+            out[phase] = arx_least_squares(u, y, structure, start=int(np.searchsorted(t, t0)),
+                                           stop=int(np.searchsorted(t, t1)))
+        except ValueError:
+            return None
     return out
 
 
