@@ -19,7 +19,8 @@ from typing import Any, Dict, List, Mapping
 
 import numpy as np
 
-from servo_ident.control.reduction import arx_response, band_grid, frequency_response
+from servo_ident.control.reduction import (arx_response, band_grid, DEFAULT_BAND,
+                                           frequency_response)
 from servo_ident.estimation.regressor import ArxStructure
 
 PHASES = ('before', 'after')
@@ -80,7 +81,12 @@ def write_check_figures(out_dir: Path, fit: Mapping[str, Any], plants: Mapping[s
 
     fig = Figure(figsize=(12, 7), layout='constrained')
     axes = fig.subplots(2, 2, sharex=True)
+    omega = band_grid((DEFAULT_BAND[0], 0.45 / T0), 400)     # up to 0.9 Nyquist
+    f = omega / (2.0 * np.pi)
+    resp = _responses(fit, plants, references, structure, T0, omega)
     for col, phase in enumerate(PHASES):
+        for ax in axes[:, col]:
+            ax.axvspan(DEFAULT_BAND[1], f[-1], color='0.92', zorder=0)
         for name, g in resp[phase].items():
             color, ls = styles.get(name, ('0.5', '-'))
             axes[0, col].loglog(f, np.abs(g), color=color, linestyle=ls, label=name)
@@ -93,14 +99,17 @@ def write_check_figures(out_dir: Path, fit: Mapping[str, Any], plants: Mapping[s
     axes[0, 0].set_ylabel('|G| [m per unit command]')
     axes[1, 0].set_ylabel('phase [deg]')
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle(f'Bode plot of the identified ARX({structure.na},{structure.nb}) model')
+    fig.suptitle(f'Bode plot of the identified ARX({structure.na},{structure.nb}) model '
+                 f'(shaded: above the compared band)')
     paths.append(out_dir / 'bode.png')
     fig.savefig(paths[-1], dpi=110)
 
     fig = Figure(figsize=(9, 5), layout='constrained')
     ax = fig.subplots()
-    for name, (t, y) in steps.items():
-        ax.plot(1e3 * t, y, color=RUN_COLORS.get(name, '0.5'), label=name)
+    for name, (t, y, stable) in steps.items():
+        ax.plot(1e3 * t, y, color=RUN_COLORS.get(name, '0.5'),
+                label=name + ('' if stable else ' (unstable on the linearised plant)'))
+    ax.set_ylim(-0.5, 2.0)
     ax.axhline(1.0, color='0.4', linewidth=0.8, linestyle=':')
     ax.set_xlabel('time [ms]')
     ax.set_ylabel('position / reference step')

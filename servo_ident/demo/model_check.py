@@ -131,7 +131,11 @@ def margins(runs: Mapping[str, Trace], designs: Mapping[str, Design], true_plant
 
 def step_responses(designs: Mapping[str, Design], true_plant, T0: float,
                    duration: float = 0.5) -> Dict[str, tuple]:
-    """Return ``{run: (t, y)}``: each final design's closed-loop unit step on the true plant."""
+    """
+    Return ``{run: (t, y, stable)}``: each final design's unit step on the true plant.
+
+    ``stable``: every closed-loop pole inside the unit circle.
+    """
     true_tf = control.tf(sampled_plant(true_plant, T0))
     n = int(round(duration / T0))
     t = np.arange(n + 1) * T0
@@ -139,7 +143,9 @@ def step_responses(designs: Mapping[str, Design], true_plant, T0: float,
     for name, d in designs.items():
         from servo_ident.control.analysis import controller_tf
         loop = controller_tf(d) * true_tf
-        resp = control.step_response(control.feedback(loop, 1), T=t)
+        closed = control.feedback(loop, 1)
+        resp = control.step_response(closed, T=t)
         y = np.asarray(resp.outputs, dtype=float).ravel()
-        out[name] = (t, y if np.all(np.isfinite(y)) else np.full_like(t, math.nan))
+        stable = bool(np.max(np.abs(control.poles(closed))) < 1.0)
+        out[name] = (t, y if np.all(np.isfinite(y)) else np.full_like(t, math.nan), stable)
     return out
