@@ -134,9 +134,9 @@ def test_oracle_runs_the_rule_on_the_true_models_and_redesigns_at_the_change(sum
     # one design per phase, switched at the change
     assert np.all(before == before[0]) and np.all(after == after[0])
     assert not np.allclose(before[0], after[0], rtol=1e-3)
-    final = model_design({**cfg, 'model_theta': om['theta_after']})
-    np.testing.assert_array_equal(oracle.extra['design'].q, final.q)
-    np.testing.assert_array_equal(oracle.extra['design'].r, final.r)
+    for theta, rows in ((om['theta_before'], before), (om['theta_after'], after)):
+        np.testing.assert_array_equal(
+            rows[0], model_design({**cfg, 'model_theta': theta}).gains)
     np.testing.assert_allclose(om['theta_after'], oracle_theta(truth[0][1], s, T0),
                                rtol=1e-12)
 

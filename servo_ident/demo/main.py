@@ -23,12 +23,12 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
-from servo_ident.loop.miac import model_design, structure_of
+from servo_ident.loop.miac import structure_of
 from servo_ident.demo.check_figures import write_check_figures
 from servo_ident.demo.figures import write_figures
 from servo_ident.demo.metrics import metrics, oracle_ratios, summarise, timing
-from servo_ident.demo.model_check import (batch_ls_thetas, margins, model_fit,
-                                          step_responses)
+from servo_ident.demo.model_check import (batch_ls_thetas, final_designs, margins,
+                                          model_fit, step_responses)
 from servo_ident.demo.oracle import floor_theta, oracle_theta, redesign_events, true_plants
 from servo_ident.demo.runners import node_config, run_cores, run_in_process, run_processes
 from servo_ident.demo.scenarios import (BASELINE_MODELS, COLUMNS, DEFAULT_PARAMS, demo_settings,
@@ -184,14 +184,14 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
     summary['model_error_norm'] = fit['norm']
     summary['model_error_before'] = fit['model_error_before']
     summary['model_error_after'] = fit['model_error_after']
-    designs = {name: tr.extra.get('design') for name, tr in runs.items()}
-    designs['fixed'] = designs['fixed'] or model_design({**truth['miac_cfg'], 'model_theta': [
-        float(v) for v in theta_nominal]})
-    designs = {k: v for k, v in designs.items() if v is not None}
+    designs = final_designs(truth['miac_cfg'], miac, theta_nominal,
+                            truth['oracle']['after'] if oracle is not None else None)
     summary['margins'] = margins(runs, designs, truth['plants']['after'], truth['structure'],
                                  truth['T0'])
-    summary['margins']['models'] = ("identified: the run's last estimate; true: the "
-                                    'linearised plant after the change, ZOH-sampled')
+    summary['margins']['models'] = (
+        "final controllers: the rule's design on the MIAC run's last estimate (the MIAC), on "
+        'the nominal model (fixed), on the changed true model (oracle); identified: with the '
+        "run's last estimate; true: with the linearised plant after the change, ZOH-sampled")
     if figures:
         where = {'nodes': 'nodes in one process', 'cores': 'cores',
                  'processes': 'three processes'}[runner]

@@ -100,6 +100,30 @@ def batch_ls_thetas(trace: Trace, structure: ArxStructure, change_time: float,
     return out
 
 
+def final_designs(miac_cfg: Mapping[str, Any], miac: Trace, theta_nominal,
+                  theta_oracle=None) -> Dict[str, Design]:
+    """
+    Return each run's final controller: the rule's design on the model that run ends with.
+
+    The MIAC: its last estimate (the design it converges to; which cycle applies the last
+    redesign differs between the runners, the estimates do not); the fixed PID: the nominal
+    model; the oracle: the changed true model. A model the rule or its radius refuses is
+    left out.
+    """
+    from servo_ident.loop.miac import model_design
+    thetas = {'miac': miac.theta[-1] if len(miac.theta) else None, 'fixed': theta_nominal,
+              'oracle': theta_oracle}
+    out = {}
+    for name, theta in thetas.items():
+        if theta is None:
+            continue
+        try:
+            out[name] = model_design({**miac_cfg, 'model_theta': [float(v) for v in theta]})
+        except ValueError:
+            pass
+    return out
+
+
 def _identified(trace: Trace, structure: ArxStructure, T0: float) -> Optional[ArxModel]:
     if not len(trace.theta):
         return None

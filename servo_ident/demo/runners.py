@@ -128,7 +128,9 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
         while plant.stand.k <= n_total:
             executor.spin_once(timeout_sec=0.05)
             k = plant.stand.k
-            while pending and k >= pending[0][0]:
+            # as in run_cores: right after the MIAC's command for sample k - 1 (this spin ran
+            # that one callback), before the estimates of k - 1 or the sample k reach it
+            while pending and nodes['miac'].core.time >= (pending[0][0] - 1.5) * ts:
                 results = nodes['miac'].set_parameters(_parameters(pending.pop(0)[1]))
                 bad = [r.reason for r in results if not r.successful]
                 if bad:
@@ -152,9 +154,7 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
         bar.close(len(recorder.rows))
-        trace = recorder.trace(label, change_time if change else math.nan, duration)
-        trace.extra['design'] = nodes['miac'].core.design
-        return trace
+        return recorder.trace(label, change_time if change else math.nan, duration)
     finally:
         _teardown([nodes.get(name) for name in ('miac', 'identifier', 'plant', 'recorder_node')],
                   executor, own)
@@ -367,8 +367,9 @@ def run_cores(label: str, params_file: os.PathLike, duration: float, change_time
     The same configuration as :func:`run_in_process` (each node's section of
     ``params_file``, the plant in lockstep), and the same result: the nodes select their
     inputs by stamp, so they compute what the cores compute here, bit for bit (a test).
-    ``miac_events``: ``{t: parameters}`` given to the MIAC core before the sample ``t`` is
-    read (with the plant change when ``t`` is the change time: the oracle's redesign).
+    ``miac_events``: ``{t: parameters}`` given to the MIAC core right after its command for
+    the sample before ``t`` (the oracle's redesign: the first command it changes is the one
+    for the changed plant's first sample), as :func:`run_in_process` does.
     """
     from servo_ident.loop.identifier import IdentifierCore
     from servo_ident.loop.lockstep import run_lockstep
@@ -389,18 +390,16 @@ def run_cores(label: str, params_file: os.PathLike, duration: float, change_time
     ts = params.sample_time
     ts_ns = int(round(ts * 1e9))
     n_total = int(round(duration / ts))
-    actions: Dict[int, list] = {}
+    events = {}
     if change:
-        actions.setdefault(int(round(change_time / ts)), []).append(
-            lambda: change_plant(rig.stand, change))
-    for t, values in (miac_events or {}).items():
-        actions.setdefault(int(round(t / ts)), []).append(
-            lambda values=dict(values): _reconfigure(miac, values, label))
-    events = {k: (lambda fs=fs: [f() for f in fs]) for k, fs in actions.items()}
+        events[int(round(change_time / ts))] = lambda: change_plant(rig.stand, change)
+    after_command = {max(int(round(t / ts)) - 1, 0): (
+        lambda values=dict(values): _reconfigure(miac, values, label))
+        for t, values in (miac_events or {}).items()}
     bar = _Progress(n_total, label, progress)
     start = time.monotonic()
     record = run_lockstep(rig, identifier, miac, n_total, ts_ns, events,
-                          on_cycle=lambda k: bar.update(k + 1))
+                          on_cycle=lambda k: bar.update(k + 1), after_command=after_command)
     wall = time.monotonic() - start
     bar.close(n_total)
     fields = dict(miac.counters())
@@ -410,7 +409,7 @@ def run_cores(label: str, params_file: os.PathLike, duration: float, change_time
               diagnostic_status('miac: controller', 'servo', 0, '', fields).values}
     return Trace(label, record.state, record.estimate_k, record.theta, record.lam,
                  record.error, record.labels, status, wall,
-                 change_time if change else math.nan, {'plant': {}, 'design': miac.design})
+                 change_time if change else math.nan, {'plant': {}})
 
 
 def _reconfigure(miac, values: Mapping[str, Any], label: str) -> None:

@@ -56,14 +56,19 @@ class LockstepRecord:
 def run_lockstep(rig: Rig, identifier: IdentifierCore, miac: MiacCore, n_samples: int,
                  sample_time_ns: int,
                  events: Optional[Mapping[int, Callable[[], None]]] = None,
-                 on_cycle: Optional[Callable[[int], None]] = None) -> LockstepRecord:
+                 on_cycle: Optional[Callable[[int], None]] = None,
+                 after_command: Optional[Mapping[int, Callable[[], None]]] = None
+                 ) -> LockstepRecord:
     """
     Run ``n_samples`` samples of the loop (module docstring) and return what it produced.
 
     ``events[k]`` is called before sample ``k`` is read (the demo's plant change);
-    ``on_cycle(k)`` after each sample (progress).
+    ``on_cycle(k)`` after each sample (progress); ``after_command[k]`` right after the MIAC's
+    command for sample ``k``, before the identifier's estimates of ``k`` reach the MIAC (a
+    run-time reconfiguration of the MIAC, at the point the nodes can reproduce).
     """
     events = dict(events or {})
+    after_command = dict(after_command or {})
     rows: List[tuple] = []
     applied: List[float] = []
     est_k: List[int] = []
@@ -77,6 +82,9 @@ def run_lockstep(rig: Rig, identifier: IdentifierCore, miac: MiacCore, n_samples
         stamp = k * sample_time_ns
         y = rig.read().position
         record = miac.step(stamp, y)
+        hook = after_command.get(k)
+        if hook is not None:
+            hook()
         u = rig.write(record.command)
         rows.append(record.state_row())
         applied.append(u)
