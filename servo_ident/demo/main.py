@@ -23,7 +23,6 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
-from servo_ident.loop.miac import structure_of
 from servo_ident.demo.check_figures import write_check_figures
 from servo_ident.demo.figures import write_figures
 from servo_ident.demo.metrics import metrics, oracle_ratios, summarise, timing
@@ -34,6 +33,7 @@ from servo_ident.demo.runners import node_config, run_cores, run_in_process, run
 from servo_ident.demo.scenarios import (BASELINE_MODELS, COLUMNS, DEFAULT_PARAMS, demo_settings,
                                         DemoError, RUNNERS, SCENARIO_TEXT, SCENARIOS,
                                         unique_domain_id)
+from servo_ident.loop.miac import structure_of
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
