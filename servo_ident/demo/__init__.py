@@ -18,7 +18,7 @@ The closed-loop demo: plant + identifier + MIAC, then the same scenario with a f
     servo-ident demo --out-dir demo_out [--duration 20] [--scenario pressure_drop]
                      [--processes] [--bag BAG]
 
-Both runs use ``config/demo.yaml`` (one section per node) with the plant in lockstep:
+All runs use ``config/demo.yaml`` (one section per node) with the plant in lockstep:
 
 1. **MIAC**: the position follows the paper's sine around mid-stroke with a small PRBS
    dither on the command; at ``change_time`` the plant changes inside plant.md's ranges
@@ -27,6 +27,12 @@ Both runs use ``config/demo.yaml`` (one section per node) with the plant in lock
    had at the end of the nominal phase of run 1 (``tuning: model``), then frozen; the same
    reference, dither, noise seed and plant change. This is the honest baseline: designed on
    the same data, with the same rule, never detuned.
+3. **Oracle** (not with ``--processes``): the same rule and targets applied to the true
+   plant - its linearisation reduced to the identified structure
+   (:mod:`servo_ident.demo.oracle`) - and redesigned at the change as if the plant were
+   known. summary.json compares the MIAC and the fixed PID with it, checks the identified
+   model against the linearised plant and gives the final loops' stability margins
+   (:mod:`servo_ident.demo.model_check`).
 
 In-process (default) all nodes share one context and executor
 (``ROS_AUTOMATIC_DISCOVERY_RANGE=OFF``: isolated); ``--processes`` runs them as three
@@ -35,8 +41,9 @@ processes (``python -m servo_ident.nodes.<node>``) on a fresh ``ROS_DOMAIN_ID`` 
 ``tracking.png`` (position vs reference, error, sliding RMS), ``command.png``, ``gains.png``
 (gains, predicted pole radius, decision source), the paper's figures of the identifier in
 both runs ``theta.png`` (theta-hat), ``lambda.png`` (the forgetting factor), ``errors.png``
-(``|e|`` and its autocorrelation), ``summary.json`` (:func:`summarise`) and ``traces.npz``
-(the recorded arrays).
+(``|e|`` and its autocorrelation), ``model_fit.png``, ``bode.png`` and ``step.png`` (the
+checks against the truth), ``summary.json`` (:func:`summarise`, the ``oracle``, ``model_fit``
+and ``margins`` sections) and ``traces.npz`` (the recorded arrays).
 
 ``--bag BAG`` records the runs as rosbag2 (sqlite3, :mod:`servo_ident.recording`) through
 the nodes' ``record`` parameter, every message each node publishes from the first sample
