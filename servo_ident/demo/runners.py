@@ -69,7 +69,8 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
                    progress: bool = False, context=None, executor=None,
                    hook: Optional[Callable[[int, Dict[str, Any]], None]] = None,
                    domain_id: Optional[int] = None, verbose: bool = True,
-                   bag: Optional[os.PathLike] = None) -> Trace:
+                   bag: Optional[os.PathLike] = None,
+                   miac_events: Optional[Mapping[float, Mapping[str, Any]]] = None) -> Trace:
     """
     Run one scenario with the three nodes in this process, lockstep; return its Trace.
 
@@ -78,8 +79,9 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
     after every executor step with the plant's sample index and the nodes by name
     (``plant``, ``identifier``, ``miac``, ``recorder``): tests stop the identifier with it.
     ``verbose=False`` keeps the nodes' INFO messages off stderr. ``bag``: one rosbag2 of
-    every node's output (the nodes' shared ``record`` path). The nodes are destroyed
-    before returning.
+    every node's output (the nodes' shared ``record`` path). ``miac_events``: ``{t:
+    parameters}``, set on the MIAC node at the sample ``t`` (the oracle's redesign). The
+    nodes are destroyed before returning.
     """
     import rclpy
     from rclpy.context import Context
@@ -122,9 +124,17 @@ def run_in_process(label: str, params_file: os.PathLike, duration: float, change
         bar = _Progress(n_total, label, progress)
         last_k, last_wall = -1, time.monotonic()
         changed = False
+        pending = sorted((int(round(t / ts)), dict(v)) for t, v in (miac_events or {}).items())
         while plant.stand.k <= n_total:
             executor.spin_once(timeout_sec=0.05)
             k = plant.stand.k
+            # as in run_cores: right after the MIAC's command for sample k - 1 (this spin ran
+            # that one callback), before the estimates of k - 1 or the sample k reach it
+            while pending and nodes['miac'].core.time >= (pending[0][0] - 1.5) * ts:
+                results = nodes['miac'].set_parameters(_parameters(pending.pop(0)[1]))
+                bad = [r.reason for r in results if not r.successful]
+                if bad:
+                    raise DemoError(f'{label}: MIAC reconfiguration refused: {bad[0]}')
             if k_change is not None and not changed and k >= k_change:
                 results = plant.set_parameters(_parameters(change))
                 bad = [r.reason for r in results if not r.successful]
@@ -349,13 +359,17 @@ def node_config(params_file: os.PathLike, node: str,
 
 def run_cores(label: str, params_file: os.PathLike, duration: float, change_time: float,
               change: Mapping[str, float], miac_overrides: Mapping[str, Any], *,
-              progress: bool = False) -> Trace:
+              progress: bool = False,
+              miac_events: Optional[Mapping[float, Mapping[str, Any]]] = None) -> Trace:
     """
     Run one scenario through the cores alone (:func:`servo_ident.loop.lockstep.run_lockstep`).
 
     The same configuration as :func:`run_in_process` (each node's section of
     ``params_file``, the plant in lockstep), and the same result: the nodes select their
     inputs by stamp, so they compute what the cores compute here, bit for bit (a test).
+    ``miac_events``: ``{t: parameters}`` given to the MIAC core right after its command for
+    the sample before ``t`` (the oracle's redesign: the first command it changes is the one
+    for the changed plant's first sample), as :func:`run_in_process` does.
     """
     from servo_ident.loop.identifier import IdentifierCore
     from servo_ident.loop.lockstep import run_lockstep
@@ -379,10 +393,13 @@ def run_cores(label: str, params_file: os.PathLike, duration: float, change_time
     events = {}
     if change:
         events[int(round(change_time / ts))] = lambda: change_plant(rig.stand, change)
+    after_command = {max(int(round(t / ts)) - 1, 0): (
+        lambda values=dict(values): _reconfigure(miac, values, label))
+        for t, values in (miac_events or {}).items()}
     bar = _Progress(n_total, label, progress)
     start = time.monotonic()
     record = run_lockstep(rig, identifier, miac, n_total, ts_ns, events,
-                          on_cycle=lambda k: bar.update(k + 1))
+                          on_cycle=lambda k: bar.update(k + 1), after_command=after_command)
     wall = time.monotonic() - start
     bar.close(n_total)
     fields = dict(miac.counters())
@@ -393,3 +410,10 @@ def run_cores(label: str, params_file: os.PathLike, duration: float, change_time
     return Trace(label, record.state, record.estimate_k, record.theta, record.lam,
                  record.error, record.labels, status, wall,
                  change_time if change else math.nan, {'plant': {}})
+
+
+def _reconfigure(miac, values: Mapping[str, Any], label: str) -> None:
+    """Reconfigure a MIAC core at run time; DemoError with the reason if it refuses."""
+    problem = miac.reconfigure(values)
+    if problem:
+        raise DemoError(f'{label}: MIAC reconfiguration refused: {problem}')
