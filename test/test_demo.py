@@ -128,15 +128,7 @@ def test_the_demo_gives_the_same_bits_twice_and_through_the_cores(fast, tmp_path
         other = np.load(outs[name] / 'traces.npz')
         assert sorted(other.files) == sorted(traces.files)
         for key in traces.files:
-            a, b = other[key], traces[key]
-            if key == 'oracle_state':
-                # the oracle's redesign at the change: the radius the identified model predicts
-                # for the new gains at that one sample is computed with whichever estimate the
-                # MIAC core's deferred redesign holds, which depends on arrival order
-                radius = list(traces['columns']).index('radius')
-                a, b = a.copy(), b.copy()
-                a[800, radius] = b[800, radius] = 0.0
-            assert same(a, b), (name, key)
+            assert same(other[key], traces[key]), (name, key)
 
 
 def _lockstep_cores(params_file=PARAMS, **miac_overrides):

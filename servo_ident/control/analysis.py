@@ -34,6 +34,7 @@ These functions cost milliseconds: they are for reports and the demo, not the co
 from dataclasses import dataclass
 import math
 from typing import Optional, Tuple
+import warnings
 
 import control
 import numpy as np
@@ -154,7 +155,12 @@ def plant_margins(plant: control.TransferFunction, design: Design) -> Margins:
 def loop_margins(loop: control.TransferFunction, radius: float) -> Margins:
     """Return the :class:`Margins` of the discrete open loop ``loop`` (closed-loop radius)."""
     T0 = float(loop.dt)
-    gm, pm, _, wpc, wgc, _ = control.stability_margins(loop)
+    with warnings.catch_warnings():
+        # the high-order loop makes python-control fall back from 'poly' to its frequency
+        # response ('frd'): the method we want here anyway, not a problem to report
+        warnings.filterwarnings('ignore', message='stability_margins: Falling back',
+                                category=UserWarning)
+        gm, pm, _, wpc, wgc, _ = control.stability_margins(loop)
     gm, pm, wpc, wgc = (float(v) for v in (gm, pm, wpc, wgc))
     # At the Nyquist frequency L(-1) is real; python-control's crossing search stops short
     # of the end of the grid, so a phase of exactly -180 deg there is added by hand.

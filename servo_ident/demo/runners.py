@@ -398,7 +398,9 @@ def run_cores(label: str, params_file: os.PathLike, duration: float, change_time
         for t, values in (miac_events or {}).items()}
     bar = _Progress(n_total, label, progress)
     start = time.monotonic()
-    record = run_lockstep(rig, identifier, miac, n_total, ts_ns, events,
+    # one sample past the end, as the nodes run (the plant answers until its sample index
+    # passes the end): the MIAC's counters then count the same cycles; the record is cut
+    record = run_lockstep(rig, identifier, miac, n_total + 1, ts_ns, events,
                           on_cycle=lambda k: bar.update(k + 1), after_command=after_command)
     wall = time.monotonic() - start
     bar.close(n_total)
@@ -407,8 +409,9 @@ def run_cores(label: str, params_file: os.PathLike, duration: float, change_time
         fields[f'rejections: {key}'] = count
     status = {kv.key: kv.value for kv in
               diagnostic_status('miac: controller', 'servo', 0, '', fields).values}
-    return Trace(label, record.state, record.estimate_k, record.theta, record.lam,
-                 record.error, record.labels, status, wall,
+    kept = record.estimate_k < n_total
+    return Trace(label, record.state[:n_total], record.estimate_k[kept], record.theta[kept],
+                 record.lam[kept], record.error[kept], record.labels, status, wall,
                  change_time if change else math.nan, {'plant': {}})
 
 

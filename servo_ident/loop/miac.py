@@ -27,20 +27,22 @@ The MIAC control cycle without ROS: sample in, command out (docs/tuning.md, docs
    through :class:`~servo_ident.control.supervision.Supervisor` (health, model checks, the
    rule, the closed-loop pole guard, the rate limit).
 
-The redesign stays off the sample-to-command latency; the gains are one cycle behind it.
+In realtime the redesign stays off the sample-to-command latency; the gains are one cycle
+behind it.
 
 Which model a cycle uses (:meth:`MiacCore.waiting_for_model`). In ``realtime`` the newest
 estimate offered. In ``lockstep`` the command of sample ``k`` uses exactly the estimate of
 sample ``k - MODEL_LAG`` (the newest with a stamp at most that sample's, should the
 identifier have skipped one): the identifier's update for sample ``k - 1`` needs the
 command of ``k - 1`` and races with sample ``k``, so ``k - 2`` is the newest that always
-exists before sample ``k``'s command. The redesign for ``k`` runs after the command of
-``k - 1`` when that estimate is already in, otherwise just before the command of ``k``,
-once the node has held sample ``k`` until it came (with frozen gains, ``tuning`` model or
-manual, too: the estimate feeds the reported radius, which is then as reproducible as the
-rest of the record). Before the first estimate
-is due (sample ``first_model_sample``) no estimate is used, however early one arrives, so
-the run does not depend on message timing.
+exists before sample ``k``'s command. In lockstep the redesign for ``k`` runs at the start
+of cycle ``k``, once the node has held sample ``k`` until that estimate came and after any
+parameter change made between the cycles, so its result does not depend on when messages
+arrive (in realtime it runs after the command, off the sample-to-command latency). With
+frozen gains, ``tuning`` model or manual, the cycle waits too: the estimate feeds the
+reported radius, which is then as reproducible as the rest of the record. Before the first
+estimate is due (sample ``first_model_sample``) no estimate is used, however early one
+arrives.
 
 Time inside the core is the sample stamp; the wall clock is read only to measure the cost
 of a cycle, which changes no output.
@@ -304,10 +306,11 @@ class MiacCore:
         self._estimates: List[ModelEstimate] = []   # offered, stamp order, pruned
         self._model_est: Optional[ModelEstimate] = None  # the one the gains came from
         self._pending: Optional[int] = None  # lockstep: redesign waiting for this stamp
+        self._deferred = False               # lockstep: a redesign is due at the next cycle
         self._decision_reason = 'starting'   # what produced the running gains
         self._decision_stamp = -1            # .. from the estimate of this stamp
         self._radius = math.nan
-        self._monitored: Optional[ModelEstimate] = None
+        self._monitored: Optional[tuple] = None   # (estimate, design) of the radius
         self._source = 'safe'
         self._costs = np.zeros(cfg['cost_window'])
         self._cost_max = 0.0
@@ -522,9 +525,9 @@ class MiacCore:
         """
         start = time.perf_counter_ns()
         cfg = self._cfg
-        if self._pending is not None:   # lockstep: the redesign deferred for its estimate
-            target, self._pending = self._pending, None
-            if not self._arrived(target):
+        if self._deferred:   # lockstep: the redesign of this cycle, deferred to its start
+            target, self._pending, self._deferred = self._pending, None, False
+            if target is not None and not self._arrived(target):
                 self.n_model_missing += 1
             self._redesign(target)
         if self._t_first is None:
@@ -555,10 +558,10 @@ class MiacCore:
             due = len(self._stamps) == MODEL_LAG and \
                 self.n_cycles - MODEL_LAG >= self.first_model_sample
             target = self._stamps[0] if due else None
-            if target is not None and not self._arrived(target):
-                self._pending = target
-            else:
-                self._redesign(target)
+            # the redesign runs at the start of the next cycle: after any parameter change
+            # made between the cycles and once its estimate is in, whatever the timing of
+            # the messages, so every runner computes the same thing
+            self._pending, self._deferred = target, True
         cost = (time.perf_counter_ns() - start) * 1e-3
         self._costs[(self.n_cycles - 1) % self._costs.size] = cost
         if cost > self._cost_max:
@@ -631,8 +634,9 @@ class MiacCore:
         """Frozen gains: predict their closed-loop pole radius with the model (report)."""
         if est is None:
             self._radius = math.nan
-        elif est is not self._monitored:
-            self._monitored = est
+        elif self._monitored is None or self._monitored[0] is not est \
+                or self._monitored[1] is not self._design:
+            self._monitored = (est, self._design)
             self._radius = spectral_radius(
                 ArxModel(est.theta, est.na, est.nb, est.delay, self.T0), self._design)
 
