@@ -63,6 +63,7 @@ miac:
     radius: 0.999               # largest accepted predicted closed-loop pole modulus (0, 1)
     trust_cycles: 100           # healthy cycles in a row before the first adapted gains
     max_rel_change: 0.05        # largest relative gain change per cycle; 0 = no limit
+    gain_filter_tau: 0.0        # [s] first-order filter on the designed coefficients; 0 = off
     excitation_min: 0.0         # identifier excitation (smallest eigenvalue) must exceed this
     trace_max: 0.0              # identifier trace(P) must not exceed this; 0 = no bound
     error_trend_max: 3.0        # recent / long-run prediction-error power must not exceed
@@ -75,6 +76,8 @@ miac:
     common_factor_tol: 0.01     # pole-zero distance below which the model has a common factor
     integrating: expected       # expected | refused | any: the cylinder is an integrator
     integrating_tol: 0.01       # tolerance of the integrating test |A(1)/A~(1)|
+    plausibility_window: 1000   # cycles the running loop is observed stable over; a model that
+                                # predicts it unstable then is refused; 0 = off
     theta_timeout: 0.1          # [s sample time] newest estimate this old: hold the gains
     overrun_skip: true          # realtime: skip the redesign of a queued (late) sample
     # --- outputs -----------------------------------------------------------------------------

@@ -406,3 +406,106 @@ def test_reconfigure_validates_and_applies():
     assert (rec.kp, rec.ki) == pytest.approx((50.0, 100.0))
     assert core.radius == pytest.approx(closed_loop_radius(
         theta, 3, 3, 0, core.design.q, core.design.r), rel=1e-9)
+
+
+def _coefficients(d, nq, nr):
+    """Return the q and r coefficients of a design, zero-padded to ``nq`` and ``nr``."""
+    return np.r_[np.pad(d.q, (0, nq - len(d.q))), np.pad(d.r, (0, nr - len(d.r)))]
+
+
+def test_gain_filter_step_response_is_one_minus_exp_of_the_sample_times():
+    theta = cylinder_theta()
+    tau = 0.02
+    core = MiacCore(config(trust_cycles=1, max_rel_change=0.0, gain_filter_tau=tau,
+                           plausibility_window=0))
+    safe = core.design
+    designs, reasons = [], []
+    for k in range(200):
+        core.offer_model(estimate(k * MS, theta))
+        core.step(k * MS, 0.1)
+        designs.append(core.design)
+        reasons.append(core.last_reason)
+    first = next(i for i, r in enumerate(reasons) if r.startswith('accepted'))
+    final = core.supervisor.last_decision.candidate      # the same candidate every cycle
+    nq, nr = max(len(safe.q), len(final.q)), max(len(safe.r), len(final.r))
+    c0, c1 = _coefficients(safe, nq, nr), _coefficients(final, nq, nr)
+    moving = np.abs(c1 - c0) > 1e-9 * np.abs(c1).max()
+    for n, d in enumerate(designs[first:], start=1):
+        assert reasons[first + n - 1].startswith('accepted: filtered')
+        progress = (_coefficients(d, nq, nr) - c0)[moving] / (c1 - c0)[moving]
+        np.testing.assert_allclose(progress, 1.0 - math.exp(-n * T0 / tau), rtol=1e-9)
+        assert closed_loop_radius(theta, 3, 3, 0, d.q, d.r) <= 0.999
+    assert core.design.gains[0] == pytest.approx(final.gains[0], rel=1e-3)
+
+
+def test_filtered_gains_are_guarded_with_the_model_in_force():
+    """A plant-gain jump puts the slowly filtered gains outside: the guard takes over."""
+    low, high = cylinder_theta(k=0.36), cylinder_theta(k=4.0)
+    core = MiacCore(config(trust_cycles=1, max_rel_change=0.0, gain_filter_tau=0.05,
+                           plausibility_window=0))
+    full = 0
+    for k in range(1200):
+        theta = low if k < 600 else high
+        core.offer_model(estimate(k * MS, theta))
+        core.step(k * MS, 0.1)
+        d = core.design
+        if core.source == 'adapted':
+            assert closed_loop_radius(theta, 3, 3, 0, d.q, d.r) <= 0.999
+        full += 'full step' in core.last_reason
+    assert full >= 1                                   # the filtered path was refused
+    assert core.n_unstable_applied == 0
+    old = MiacCore(config(trust_cycles=1, max_rel_change=0.0, plausibility_window=0))
+    for k in range(600):                               # the low-gain design ...
+        old.offer_model(estimate(k * MS, low))
+        old.step(k * MS, 0.1)
+    d = old.design                                     # ... is unstable on the high gain
+    assert closed_loop_radius(high, 3, 3, 0, d.q, d.r) > 1.0
+
+
+def _run_observed(core, theta, n, start, error):
+    """Step ``core`` ``n`` cycles from ``start`` with the position ``r(t) - error(k)``."""
+    ref = Sine(amplitude=0.03, frequency=0.5, offset=0.1)
+    for k in range(start, start + n):
+        core.offer_model(estimate(k * MS, theta))
+        core.step(k * MS, ref(k * T0) - error(k))
+
+
+def test_a_model_predicting_the_observed_stable_loop_unstable_is_refused():
+    good, wild = cylinder_theta(k=0.36), cylinder_theta(k=4.0)
+    rng = np.random.default_rng(3)
+    noise = rng.normal(0.0, 1e-5, 4000)
+    core = MiacCore(config(trust_cycles=1, max_rel_change=0.0, plausibility_window=200))
+    _run_observed(core, good, 600, 0, lambda k: noise[k])
+    running = core.design
+    assert core.observed_stable()
+    assert closed_loop_radius(wild, 3, 3, 0, running.q, running.r) > 1.0
+    _run_observed(core, wild, 50, 600, lambda k: noise[k])
+    assert core.n_implausible == 50
+    assert core.design is running and core.source == 'held'
+    assert core.last_rejection.startswith('rejected: implausible model: it predicts the '
+                                          'running gains unstable')
+    key = 'rejected: implausible model: it predicts the running gains unstable (radius # ' \
+          '> #) while the loop is observed stable'
+    assert core.rejections[key] == 50
+    assert core.counters()['implausible_models'] == 50
+    # a growing error: not observed stable, the supervisor decides with the model
+    _run_observed(core, wild, 200, 650, lambda k: noise[k] * 10.0 ** ((k - 650) / 50))
+    assert not core.observed_stable()
+    assert core.n_implausible < 50 + 200
+    assert core.design is not running and core.last_reason.startswith('accepted')
+    d = core.design
+    assert closed_loop_radius(wild, 3, 3, 0, d.q, d.r) <= 0.999
+
+
+def test_the_plausibility_check_needs_a_full_window_and_can_be_off():
+    good, wild = cylinder_theta(k=0.36), cylinder_theta(k=4.0)
+    for window, refused in ((0, 0), (5000, 0), (200, 10)):
+        core = MiacCore(config(trust_cycles=1, max_rel_change=0.0,
+                               plausibility_window=window))
+        _run_observed(core, good, 600, 0, lambda k: 0.0)
+        _run_observed(core, wild, 10, 600, lambda k: 0.0)
+        assert core.n_implausible == refused
+    saturating = MiacCore(config(trust_cycles=1, max_rel_change=0.0, plausibility_window=200,
+                                 u_min=-1e-6, u_max=1e-6))
+    _run_observed(saturating, good, 600, 0, lambda k: 1e-3)
+    assert not saturating.observed_stable()

@@ -38,6 +38,12 @@ why (``accepted``, ``rejected: ...``, ``safe gains: ...``) for ``/diagnostics``.
    is guarded again; if it is predicted outside ``radius`` (a path between two stable
    controllers may cross instability) the full step is taken when the candidate passed 6,
    and the reason says so.
+8. Filter (``filter_tau`` > 0): the running controller follows the candidates through a
+   first-order low-pass on its coefficients, ``c_k = c_{k-1} + a (candidate_k - c_{k-1})``
+   with ``a = 1 - exp(-T0 / filter_tau)``: a constant candidate is reached as
+   ``1 - exp(-k T0 / filter_tau)``. It shares 7's blend and its guard: the step fraction is
+   the smaller of ``a`` and the rate limit's ``alpha``, and a filtered controller predicted
+   outside ``radius`` is replaced by the full step to the guarded candidate.
 
 A rejected cycle keeps the last good controller; if the checked model of that cycle predicts
 the held controller outside the radius, the supervisor falls back to the safe gains when
@@ -124,6 +130,9 @@ class SupervisorConfig:
         None: no check (the flag is still reported).
     integrating_tol : float
         Tolerance of :meth:`ArxModel.is_integrating`.
+    filter_tau : float
+        Time constant [s] of the first-order filter on the controller coefficients
+        (module docstring, 8); 0: no filter.
 
     """
 
@@ -141,6 +150,7 @@ class SupervisorConfig:
     common_factor_tol: float = 1e-2
     integrating: Optional[bool] = None
     integrating_tol: float = 1e-2
+    filter_tau: float = 0.0
 
     def __post_init__(self):
         check_targets(self.rule, dict(self.targets))
@@ -164,6 +174,7 @@ class SupervisorConfig:
             raise ValueError(f'integrating must be True, False or None, got '
                              f'{self.integrating!r}')
         check_float('integrating_tol', self.integrating_tol, low=0.0, low_open=False)
+        check_float('filter_tau', self.filter_tau, low=0.0, low_open=False)
 
 
 @dataclass(frozen=True)
@@ -282,8 +293,6 @@ class Supervisor:
                  config: SupervisorConfig = SupervisorConfig()) -> None:
         if not isinstance(structure, ArxStructure):
             raise ValueError(f'structure must be an ArxStructure, got {structure!r}')
-        if not isinstance(config, SupervisorConfig):
-            raise ValueError(f'config must be a SupervisorConfig, got {config!r}')
         self.structure = structure
         self.T0 = check_float('T0', T0, low=0.0)
         self._source = 'safe'
@@ -307,6 +316,20 @@ class Supervisor:
         self._safe = design
         if self._source == 'safe':
             self._current = design
+
+    @property
+    def config(self) -> SupervisorConfig:
+        """Return the thresholds and policy."""
+        return self._config
+
+    @config.setter
+    def config(self, config: SupervisorConfig) -> None:
+        """Replace the thresholds and policy (from the next cycle on)."""
+        if not isinstance(config, SupervisorConfig):
+            raise ValueError(f'config must be a SupervisorConfig, got {config!r}')
+        self._config = config
+        tau = config.filter_tau
+        self._filter_fraction = 1.0 - math.exp(-self.T0 / tau) if tau > 0.0 else 1.0
 
     def reset(self) -> None:
         """Back to the safe gains and an untrusted model."""
@@ -458,15 +481,18 @@ class Supervisor:
                               f'radius {cand_radius:.4f} > {c.radius:g}', model, candidate,
                               integrating)
         alpha = step_fraction(self._current, candidate, c.max_rel_change)
+        how = 'rate-limited'
+        if self._filter_fraction < alpha:
+            alpha, how = self._filter_fraction, 'filtered'
         applied, radius, reason = candidate, cand_radius, 'accepted'
         if alpha < 1.0:
             limited = blend(self._current, candidate, alpha)
             limited_radius = spectral_radius(model, limited)
             if limited_radius <= c.radius:
                 applied, radius = limited, limited_radius
-                reason = f'accepted: rate-limited to {100 * alpha:.3g} % of the step'
+                reason = f'accepted: {how} to {100 * alpha:.3g} % of the step'
             else:
-                reason = (f'accepted: full step, the rate-limited one ({100 * alpha:.3g} %) is '
+                reason = (f'accepted: full step, the {how} one ({100 * alpha:.3g} %) is '
                           f'predicted outside the radius ({limited_radius:.4f})')
                 alpha = 1.0
         return self._decide(applied, 'adapted', True, reason, candidate=candidate,

@@ -24,7 +24,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 import numpy as np
 
 from servo_ident.demo.figures import write_figures
-from servo_ident.demo.metrics import summarise, timing
+from servo_ident.demo.metrics import gain_smoothness, summarise, timing
 from servo_ident.demo.runners import run_cores, run_in_process, run_processes
 from servo_ident.demo.scenarios import (BASELINE_MODELS, COLUMNS, DEFAULT_PARAMS, demo_settings,
                                         DemoError, RUNNERS, SCENARIO_TEXT, SCENARIOS,
@@ -141,6 +141,7 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
                         scenario=scenario, change=change, theta_nominal=theta_nominal,
                         reference_amplitude=float(miac_params.get('reference_amplitude',
                                                                   0.03)))
+    summary['miac'].update(gain_smoothness(miac, change_time, duration))
     summary['identified_theta']['nominal_from'] = (
         'last estimate before the change' if baseline_model == 'last' else
         f'mean estimate over [{change_time / 2.0:g}, {change_time:g}) s')

@@ -74,6 +74,57 @@ def metrics(trace: Trace, change_time: float, duration: float,
     return out
 
 
+#: Gains are judged this long after the start and after the change (the adaptation's start).
+GAIN_SETTLE = 2.0
+#: Sliding window of the settling test [s] and its tolerance over the settled RMS.
+SETTLE_WINDOW, SETTLE_TOLERANCE = 1.0, 1.2
+
+
+def _cv(x: np.ndarray) -> float:
+    return float(np.std(x) / np.mean(x)) if len(x) else math.nan
+
+
+def gain_smoothness(trace: Trace, change_time: float, duration: float) -> Dict[str, Any]:
+    """
+    Return how steady the adapted gains are and how fast the tracking settles after a change.
+
+    ``kp_cv_before`` / ``kp_cv_after``: std / mean of the recorded ``kp`` over ``[2 s,
+    change)`` and ``[change + 2 s, end)`` (:data:`GAIN_SETTLE`); ``kp_step_rms_*``: the RMS of
+    the relative cycle-to-cycle change ``diff(kp) / kp`` over the same windows.
+    ``settle_time_after``: the time after the change from which the RMS of the error over
+    the centred window of :data:`SETTLE_WINDOW` seconds stays within
+    :data:`SETTLE_TOLERANCE` times the settled RMS, the RMS over ``[change + 2 s, end)``
+    (0: it never left; nan without a change or samples).
+    """
+    t = trace.column('time')
+    kp = trace.column('kp')
+    e = trace.column('error')
+    tc = change_time if math.isfinite(change_time) else duration / 2.0
+    before = (t >= GAIN_SETTLE) & (t < tc)
+    after = t >= tc + GAIN_SETTLE
+    rel = np.diff(kp) / kp[:-1] if len(kp) > 1 else np.empty(0)
+    out = {'kp_cv_before': _cv(kp[before]), 'kp_cv_after': _cv(kp[after]),
+           'kp_step_rms_before': _rms(rel[before[1:]]),
+           'kp_step_rms_after': _rms(rel[after[1:]]),
+           'settle_time_after': math.nan,
+           'settle_definition': f'first time after the change from which the RMS error over '
+                                f'the centred {SETTLE_WINDOW:g} s window stays within '
+                                f'{SETTLE_TOLERANCE:g}x its RMS over [change + '
+                                f'{GAIN_SETTLE:g} s, end)'}
+    if not after.any() or len(t) < 2:
+        return out
+    settled = _rms(e[after])
+    half = int(round(SETTLE_WINDOW / 2.0 / (t[1] - t[0])))
+    c = np.concatenate(([0.0], np.cumsum(np.square(e))))
+    centre = np.arange(half, len(e) - half)        # windows [i - half, i + half) inside
+    windowed = np.sqrt((c[centre + half] - c[centre - half]) / (2 * half))
+    late = t[centre] >= tc
+    outside = np.flatnonzero(late & (windowed > SETTLE_TOLERANCE * settled))
+    out['settle_time_after'] = (float(t[centre[outside[-1]]] + (t[1] - t[0]) - tc)
+                                if len(outside) else 0.0)
+    return out
+
+
 def summarise(miac: Trace, fixed: Trace, *, change_time: float, duration: float,
               scenario: str, change: Mapping[str, float], theta_nominal: Sequence[float],
               reference_amplitude: float) -> Dict[str, Any]:

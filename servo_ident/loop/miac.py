@@ -29,6 +29,15 @@ The MIAC control cycle without ROS: sample in, command out (docs/tuning.md, docs
 
 The redesign stays off the sample-to-command latency; the gains are one cycle behind it.
 
+Plausibility (closed loop, ``plausibility_window`` > 0). A model that predicts the running
+gains unstable (pole radius > 1) while the loop with them is observed stable is wrong, and
+is not designed from: the redesign is refused (``rejected: implausible model``, counted in
+``implausible_models``) and the running gains are held. Observed stable: over the last
+``plausibility_window`` cycles no command saturated and the error RMS of the newer half is
+at most :data:`PLAUSIBLE_GROWTH` times that of the older half (bounded, no growing
+oscillation). A loop that is not observed stable leaves the model to the supervisor, whose
+guard then falls back to the safe gains if it predicts the held ones unstable.
+
 Which model a cycle uses (:meth:`MiacCore.waiting_for_model`). In ``realtime`` the newest
 estimate offered. In ``lockstep`` the command of sample ``k`` uses exactly the estimate of
 sample ``k - MODEL_LAG`` (the newest with a stamp at most that sample's, should the
@@ -73,6 +82,8 @@ INTEGRATING = ('any', 'expected', 'refused')
 SYNCS = ('realtime', 'lockstep')
 #: ``source`` codes in the cycle record and ``/servo/miac/state``.
 SOURCES = {'safe': 0.0, 'adapted': 1.0, 'held': 2.0, 'model': 3.0, 'manual': 4.0}
+#: Largest error-RMS growth from the older to the newer half window of an observed-stable loop.
+PLAUSIBLE_GROWTH = 2.0
 #: Acceptable ARX structures of an offered estimate (the ranges of na, nb, delay).
 NA_RANGE, NB_RANGE, DELAY_RANGE = (1, 20), (1, 20), (0, 100)
 
@@ -86,7 +97,8 @@ SUPERVISION = frozenset(('rule', 'omega', 'zeta', 'resonance_zeta', 'structure',
                          'dahlin_time_constant', 'simc_tau_c', 'simc_gain_margin', 'radius',
                          'trust_cycles', 'max_rel_change', 'excitation_min', 'trace_max',
                          'error_trend_max', 'require_white', 'gain_sign', 'zero_gain_tol',
-                         'common_factor_tol', 'integrating', 'integrating_tol'))
+                         'common_factor_tol', 'integrating', 'integrating_tol',
+                         'gain_filter_tau'))
 #: Configuration keys that select or define the running gains.
 GAINS = frozenset(('tuning', 'model_theta', 'kp', 'ki', 'kd', 'safe_kp', 'safe_ki',
                    'safe_kd', 'u_min', 'u_max'))
@@ -127,7 +139,7 @@ def supervisor_config(cfg: Mapping[str, Any]) -> SupervisorConfig:
         gain_sign=cfg['gain_sign'] or None, zero_gain_tol=cfg['zero_gain_tol'],
         common_factor_tol=cfg['common_factor_tol'],
         integrating={'any': None, 'expected': True, 'refused': False}[cfg['integrating']],
-        integrating_tol=cfg['integrating_tol'])
+        integrating_tol=cfg['integrating_tol'], filter_tau=cfg['gain_filter_tau'])
 
 
 def reference_generator(cfg: Mapping[str, Any]) -> ReferenceGenerator:
@@ -291,6 +303,7 @@ class MiacCore:
         self.n_model_missing = 0      # lockstep redesigns run before their estimate came
         self.n_outside_radius = 0     # cycles whose running gains the model puts outside
         self.n_unstable_applied = 0   # gains applied although predicted unstable (stays 0)
+        self.n_implausible = 0        # models refused: running gains unstable, loop stable
         self.max_radius_applied = 0.0
         self.rejections: Dict[str, int] = {}
         self.last_reason = 'starting'
@@ -311,6 +324,7 @@ class MiacCore:
         self._source = 'safe'
         self._costs = np.zeros(cfg['cost_window'])
         self._cost_max = 0.0
+        self._observe_reset()
 
         self._reference = reference_generator(cfg)
         self._supervisor = Supervisor(structure_of(cfg), self.T0, safe_design(cfg),
@@ -388,6 +402,7 @@ class MiacCore:
             'redesigns_without_their_model': self.n_model_missing,
             'outside_radius_cycles': self.n_outside_radius,
             'unstable_applied_cycles': self.n_unstable_applied,
+            'implausible_models': self.n_implausible,
             'max_radius_applied': self.max_radius_applied,
             'last_decision': self.last_reason, 'last_rejection': self.last_rejection,
             'last_rejection_time': self.last_rejection_time,
@@ -544,6 +559,12 @@ class MiacCore:
 
         self._stamps.append(stamp_ns)
         self.n_cycles += 1
+        obs = self._obs_e2
+        if obs.size:
+            i = self._obs_count % obs.size
+            obs[i] = (r - y) ** 2
+            self._obs_sat[i] = saturated
+            self._obs_count += 1
         if saturated:
             self.n_saturated += 1
         if not redesign:
@@ -584,6 +605,8 @@ class MiacCore:
         if self._cfg['tuning'] != 'adaptive':
             self._monitor(est)
             self._decision_reason = self._cfg['tuning']
+            return
+        if est is not None and self._implausible(est):
             return
         decision = self._supervisor.step(None if est is None else est.theta,
                                          self._health(est))
@@ -635,6 +658,43 @@ class MiacCore:
             self._monitored = est
             self._radius = spectral_radius(
                 ArxModel(est.theta, est.na, est.nb, est.delay, self.T0), self._design)
+
+    def _observe_reset(self) -> None:
+        """Start the observation window of the running loop again (empty)."""
+        n = self._cfg['plausibility_window'] if self._cfg['mode'] == 'closed_loop' else 0
+        self._obs_e2 = np.zeros(n)
+        self._obs_sat = np.zeros(n, dtype=bool)
+        self._obs_count = 0
+
+    def observed_stable(self) -> bool:
+        """Return True when the running loop is observed stable (module docstring)."""
+        obs = self._obs_e2
+        n = obs.size
+        if n < 2 or self._obs_count < n or self._obs_sat.any():
+            return False
+        start = self._obs_count % n             # the oldest entry of the full ring
+        ordered = np.concatenate((obs[start:], obs[:start]))
+        half = n // 2
+        older, newer = float(np.mean(ordered[:n - half])), float(np.mean(ordered[n - half:]))
+        return newer <= PLAUSIBLE_GROWTH ** 2 * older
+
+    def _implausible(self, est: ModelEstimate) -> bool:
+        """Refuse ``est`` when it predicts the observed-stable running loop unstable."""
+        if not self._obs_e2.size:
+            return False
+        s = self._supervisor.structure
+        if (est.na, est.nb, est.delay) != (s.na, s.nb, s.d):
+            return False
+        radius = spectral_radius(ArxModel(est.theta, est.na, est.nb, est.delay, self.T0),
+                                 self._design)
+        if not radius > 1.0 or not self.observed_stable():
+            return False
+        self.n_implausible += 1
+        self._radius = radius
+        self.n_outside_radius += 1
+        self._hold(f'rejected: implausible model: it predicts the running gains unstable '
+                   f'(radius {radius:.4f} > 1) while the loop is observed stable')
+        return True
 
     def _hold(self, reason: str) -> None:
         self.last_reason = self._decision_reason = reason
@@ -717,6 +777,8 @@ class MiacCore:
                 self._apply(self._supervisor.design, 'safe')
         if 'cost_window' in changed:
             self._costs = np.zeros(cfg['cost_window'])
+        if changed & {'plausibility_window', 'mode'}:
+            self._observe_reset()
         if changed & (GAINS | SUPERVISION):
             self._select_tuning(changed)
         return None

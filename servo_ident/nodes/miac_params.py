@@ -138,6 +138,9 @@ SPECS = (
          1, 10_000_000),
     Spec('max_rel_change', 0.05, 'Largest relative change of the gains per cycle; 0 = no '
          'rate limit.', 0.0, 100.0),
+    Spec('gain_filter_tau', 0.0, 'Time constant of the first-order filter on the designed '
+         'controller coefficients [s] (a constant design is reached as 1 - exp(-t / tau); '
+         'the filtered gains are guarded); 0 = off.', 0.0, 3600.0),
     Spec('excitation_min', 0.0, "Identifier's excitation (smallest eigenvalue) must be above "
          'this to retune.', 0.0, 1e12),
     Spec('trace_max', 0.0, "Identifier's trace(P) must be at most this to retune; 0 = no "
@@ -161,6 +164,10 @@ SPECS = (
          'check.', choices=INTEGRATING),
     Spec('integrating_tol', 0.01, 'Tolerance of the integrating test |A(1)/A~(1)|.',
          0.0, 1.0),
+    Spec('plausibility_window', 1000, 'Closed loop: cycles over which the running loop is '
+         'observed stable (no saturation, error RMS of the newer half at most twice the '
+         'older); a model predicting such a loop unstable (radius > 1) is refused for '
+         'redesign, counted; 0 = no plausibility check.', 0, 1_000_000),
     Spec('theta_timeout', 0.1, 'Sample time between the sample and the stamp of the '
          'newest estimate after which the model is stale: the last good gains are held.',
          1e-3, 3600.0),
