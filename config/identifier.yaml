@@ -13,10 +13,13 @@ identifier:
     # --- estimator ---------------------------------------------------------------------
     method: awrls             # rls | wrls | awrls | kalman | ngrad | window
     p0: 1.0e6                 # initial covariance P0 = p0 I, > 0 (1e3 .. 1e9 typical);
+                              # the MIAC's trace_max (3e6) gate is set for this p0;
                               # rls/wrls on y in metres (tiny per-sample changes on a
                               # 0.1 m offset) need p0 >= 1e8 or the prior biases the a's
     theta0: []                # initial [a1..a_na, b1..b_nb] (na + nb numbers); [] = zeros
     trace_max: 0.0            # bound on trace(P) (anti wind-up), 0 = off; not ngrad/window
+                              # (bounds 2e6..1e7 were measured to make the MIAC's gains
+                              # less steady; the MIAC gates on trace(P) instead)
     enabled: true             # false freezes adaptation; the node keeps predicting
     # method options (a change at run time applies at the next sample, estimate kept)
     lambda: 1.0               # rls: constant forgetting factor in (0, 1]

@@ -63,9 +63,14 @@ miac:
     radius: 0.999               # largest accepted predicted closed-loop pole modulus (0, 1)
     trust_cycles: 100           # healthy cycles in a row before the first adapted gains
     max_rel_change: 0.05        # largest relative gain change per cycle; 0 = no limit
-    gain_filter_tau: 0.0        # [s] first-order filter on the designed coefficients; 0 = off
+    gain_filter_tau: 0.05       # [s] first-order filter on the designed coefficients; 0 = off
+                                # (takes out the cycle-to-cycle jitter of the design)
     excitation_min: 0.0         # identifier excitation (smallest eigenvalue) must exceed this
-    trace_max: 0.0              # identifier trace(P) must not exceed this; 0 = no bound
+    trace_max: 3.0e+6           # identifier trace(P) must not exceed this; 0 = no bound.
+                                # With the identifier's p0 = 1e6 the AWRLS runs at 2-3e6 and
+                                # winds up to 1e7-1e8 around the sine's lower reversal, where
+                                # its model goes wrong: the gains are held through it. Scale
+                                # it with p0 (with p0 = 1e8 the loop would never adapt)
     error_trend_max: 3.0        # recent / long-run prediction-error power must not exceed
     require_white: false        # retune only while the identifier's residuals are white
     white_min: 0.9              # white: this fraction of residual lags inside the 99 % bounds

@@ -154,7 +154,7 @@ def test_dither_is_added_after_the_pid_and_the_sum_clamped():
 
 def test_rate_limit_bounds_the_relative_change_of_the_gains_per_cycle():
     theta = cylinder_theta()
-    core = MiacCore(config(trust_cycles=1, max_rel_change=0.05))
+    core = MiacCore(config(gain_filter_tau=0.0, trust_cycles=1, max_rel_change=0.05))
     designs, reasons = [core.design], []
     for k in range(400):
         core.offer_model(estimate(k * MS, theta))
@@ -213,7 +213,7 @@ def test_non_finite_and_malformed_estimates_are_counted_and_change_nothing():
 
 def test_a_structure_change_is_followed_and_the_running_gains_stay():
     theta = cylinder_theta()
-    core = MiacCore(config(trust_cycles=1, max_rel_change=0.05))
+    core = MiacCore(config(gain_filter_tau=0.0, trust_cycles=1, max_rel_change=0.05))
     for k in range(200):
         core.offer_model(estimate(k * MS, theta))
         core.step(k * MS, 0.1)
@@ -234,7 +234,7 @@ def test_a_structure_change_is_followed_and_the_running_gains_stay():
     assert core.last_reason == 'accepted' and d.q != before.q
     assert closed_loop_radius(theta, 3, 3, 1, d.q, d.r) < 0.999
     # refused when following is off: counted, the structure and the gains untouched
-    strict = MiacCore(config(trust_cycles=1, follow_structure=False))
+    strict = MiacCore(config(gain_filter_tau=0.0, trust_cycles=1, follow_structure=False))
     strict.offer_model(estimate(0, theta))
     strict.step(0, 0.1)
     reason = strict.offer_model(estimate(MS, theta[[0, 1, 3, 4]], na=2, nb=2))
@@ -361,7 +361,7 @@ def _qr(d):
 
 def test_health_comes_from_the_estimate():
     theta = cylinder_theta()
-    core = MiacCore(config(trust_cycles=1, require_white=True, white_min=0.9,
+    core = MiacCore(config(gain_filter_tau=0.0, trust_cycles=1, require_white=True, white_min=0.9,
                            excitation_min=0.5, max_rel_change=0.0))
     for k, (wf, exc, words) in enumerate([(0.5, 1.0, 'residuals not white'),
                                           (1.0, 0.1, 'excitation'),
@@ -369,7 +369,8 @@ def test_health_comes_from_the_estimate():
         core.offer_model(estimate(k * MS, theta, white_fraction=wf, excitation=exc))
         core.step(k * MS, 0.1)
         assert words in core.last_reason
-    off = MiacCore(config(trust_cycles=1, use_health=False, max_rel_change=0.0))
+    off = MiacCore(config(gain_filter_tau=0.0, trust_cycles=1, use_health=False,
+                          max_rel_change=0.0))
     off.offer_model(estimate(0, theta, excitation=math.nan, trace_p=math.inf))
     off.step(0, 0.1)
     assert off.last_reason == 'accepted'
@@ -377,7 +378,8 @@ def test_health_comes_from_the_estimate():
 
 def test_a_silent_identifier_holds_the_gains_on_sample_time():
     theta = cylinder_theta()
-    core = MiacCore(config(trust_cycles=1, max_rel_change=0.0, theta_timeout=0.01))
+    core = MiacCore(config(gain_filter_tau=0.0, trust_cycles=1, max_rel_change=0.0,
+                           theta_timeout=0.01))
     core.offer_model(estimate(0, theta))
     for k in range(11):
         core.step(k * MS, 0.1)

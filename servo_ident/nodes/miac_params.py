@@ -138,13 +138,14 @@ SPECS = (
          1, 10_000_000),
     Spec('max_rel_change', 0.05, 'Largest relative change of the gains per cycle; 0 = no '
          'rate limit.', 0.0, 100.0),
-    Spec('gain_filter_tau', 0.0, 'Time constant of the first-order filter on the designed '
+    Spec('gain_filter_tau', 0.05, 'Time constant of the first-order filter on the designed '
          'controller coefficients [s] (a constant design is reached as 1 - exp(-t / tau); '
          'the filtered gains are guarded); 0 = off.', 0.0, 3600.0),
     Spec('excitation_min', 0.0, "Identifier's excitation (smallest eigenvalue) must be above "
          'this to retune.', 0.0, 1e12),
-    Spec('trace_max', 0.0, "Identifier's trace(P) must be at most this to retune; 0 = no "
-         'bound.', 0.0, 1e15),
+    Spec('trace_max', 3e6, "Identifier's trace(P) must be at most this to retune (the "
+         'gains are held while the covariance winds up); 0 = no bound. Scales with the '
+         "identifier's p0 (the default suits p0 = 1e6).", 0.0, 1e15),
     Spec('error_trend_max', 3.0, 'Recent over long-run prediction-error power must be at '
          'most this to retune.', 0.0, 1e6, check=_positive),
     Spec('require_white', False, "Retune only while the identifier's residuals are white."),
