@@ -256,7 +256,7 @@ def test_malformed_and_non_finite_joint_states_are_dropped_untouched(ros):
 
 def test_adaptive_gains_place_the_closed_loop_poles_of_the_identified_model(ros):
     theta = cylinder_theta()
-    probe = Probe(ros, trust_cycles=3, max_rel_change=0.0)
+    probe = Probe(ros, trust_cycles=3, max_rel_change=0.0, gain_filter_tau=0.0)
     for _ in range(2):
         probe.cycle(0.1, theta)
     assert probe.node.design.rule == 'safe'
@@ -290,7 +290,7 @@ def test_adaptive_gains_place_the_closed_loop_poles_of_the_identified_model(ros)
 ])
 def test_wild_models_are_rejected_with_their_reason_and_the_gains_stay(ros, wild, words):
     theta = cylinder_theta()
-    probe = Probe(ros, trust_cycles=2, max_rel_change=0.0)
+    probe = Probe(ros, trust_cycles=2, max_rel_change=0.0, gain_filter_tau=0.0)
     for _ in range(3):
         probe.cycle(0.1, theta)
     good = probe.node.design
@@ -321,7 +321,7 @@ def test_wild_models_are_rejected_with_their_reason_and_the_gains_stay(ros, wild
 
 def test_silent_identifier_holds_the_last_good_gains(ros):
     theta = cylinder_theta()
-    probe = Probe(ros, trust_cycles=2, max_rel_change=0.0, theta_timeout=0.01)
+    probe = Probe(ros, trust_cycles=2, max_rel_change=0.0, gain_filter_tau=0.0, theta_timeout=0.01)
     for _ in range(3):
         probe.cycle(0.1, theta)
     good = probe.node.design
@@ -334,7 +334,7 @@ def test_silent_identifier_holds_the_last_good_gains(ros):
 
 
 def test_a_queued_joint_state_gets_its_command_but_no_redesign(ros):
-    probe = Probe(ros, trust_cycles=1, max_rel_change=0.0, theta_timeout=10.0)
+    probe = Probe(ros, trust_cycles=1, max_rel_change=0.0, gain_filter_tau=0.0, theta_timeout=10.0)
     node = probe.node
     # the test of the arrival spacing against the stamp spacing, on given numbers
     assert not node._overrun(0, 0)                      # the first sample
@@ -367,7 +367,7 @@ def test_diagnostics_go_out_on_sample_time(ros):
 
 def test_rule_and_gains_change_at_run_time_and_invalid_values_are_refused(ros):
     theta = cylinder_theta()
-    probe = Probe(ros, trust_cycles=1, max_rel_change=0.0)
+    probe = Probe(ros, trust_cycles=1, max_rel_change=0.0, gain_filter_tau=0.0)
     probe.cycle(0.1, theta)
     assert probe.node.design.rule == 'pole_placement'
     node = probe.node
@@ -421,7 +421,7 @@ def test_open_loop_sends_the_excitation_to_the_valve(ros):
 
 def test_lockstep_holds_a_sample_until_the_estimate_of_two_samples_before(ros):
     theta = cylinder_theta()
-    probe = Probe(ros, use_sim_time=True, trust_cycles=1, max_rel_change=0.0)
+    probe = Probe(ros, use_sim_time=True, trust_cycles=1, max_rel_change=0.0, gain_filter_tau=0.0)
     core = probe.core
     assert core.lockstep and core.first_model_sample == 3
     for _ in range(5):                       # samples 0..4: the first estimate is due at 3
@@ -516,7 +516,7 @@ def probe_header(k):
 
 def test_a_structure_change_of_the_identifier_is_followed(ros):
     theta = cylinder_theta()
-    probe = Probe(ros, trust_cycles=1, max_rel_change=0.0)
+    probe = Probe(ros, trust_cycles=1, max_rel_change=0.0, gain_filter_tau=0.0)
     for _ in range(3):
         probe.cycle(0.1, theta)
     before = probe.node.design
