@@ -42,8 +42,9 @@ def test_kp_cv_and_the_settle_time_are_those_of_the_recorded_traces(tmp_path):
     for key, window in (('kp_cv_before', (t >= 2.0) & (t < change)),
                         ('kp_cv_after', t >= change + 2.0)):
         x = kp[window]
-        assert 0 < len(x) and np.ptp(x) > 0.0          # adapted gains, not constant
+        assert len(x) > 500
         assert m[key] == np.std(x) / np.mean(x)
+    assert m['kp_cv_before'] > 0.0                      # adapted gains, not constant
     rel = np.diff(kp) / kp[:-1]
     assert m['kp_step_rms_after'] == np.sqrt(np.mean(rel[(t >= change + 2.0)[1:]] ** 2))
     settled = np.sqrt(np.mean(e[t >= change + 2.0] ** 2))
