@@ -71,6 +71,7 @@ miac:
                                 # winds up to 1e7-1e8 around the sine's lower reversal, where
                                 # its model goes wrong: the gains are held through it. Scale
                                 # it with p0 (with p0 = 1e8 the loop would never adapt)
+    trace_rise_max: 0.0         # hold while trace(P) > this x its minimum over 4000 cycles
     error_trend_max: 3.0        # recent / long-run prediction-error power must not exceed
     require_white: false        # retune only while the identifier's residuals are white
     white_min: 0.9              # white: this fraction of residual lags inside the 99 % bounds

@@ -511,3 +511,26 @@ def test_the_plausibility_check_needs_a_full_window_and_can_be_off():
                                  u_min=-1e-6, u_max=1e-6))
     _run_observed(saturating, good, 600, 0, lambda k: 1e-3)
     assert not saturating.observed_stable()
+
+
+def test_the_covariance_gate_holds_while_trace_p_is_above_its_recent_minimum():
+    from servo_ident.loop.miac import TRACE_RISE_WINDOW
+    theta = cylinder_theta()
+    core = MiacCore(config(trust_cycles=1, max_rel_change=0.0, gain_filter_tau=0.0,
+                           trace_max=0.0, trace_rise_max=1.3, plausibility_window=0))
+    traces = np.r_[np.full(100, 2.0), np.full(50, 2.5), np.full(50, 2.7),
+                   np.full(TRACE_RISE_WINDOW + 100, 2.7)]
+    held = []
+    for k, tr in enumerate(traces):
+        core.offer_model(estimate(k * MS, theta, trace_p=float(tr)))
+        core.step(k * MS, 0.1)
+        held.append(core.last_reason.startswith('rejected: estimator unhealthy: trace(P)'))
+    held = np.array(held)
+    # oracle: the minimum over the last TRACE_RISE_WINDOW cycles, numpy on the sequence
+    floor = np.array([traces[max(0, k - TRACE_RISE_WINDOW + 1):k + 1].min()
+                      for k in range(len(traces))])
+    np.testing.assert_array_equal(held, traces > 1.3 * floor)
+    assert held[150:200].all() and not held[:150].any() and not held[-50:].any()
+    assert core.source == 'adapted'
+    key = next(k for k in core.rejections if 'trace(P)' in k)
+    assert core.rejections[key] == int(held.sum())

@@ -84,6 +84,8 @@ SYNCS = ('realtime', 'lockstep')
 SOURCES = {'safe': 0.0, 'adapted': 1.0, 'held': 2.0, 'model': 3.0, 'manual': 4.0}
 #: Largest error-RMS growth from the older to the newer half window of an observed-stable loop.
 PLAUSIBLE_GROWTH = 2.0
+#: Cycles over which the covariance gate takes the smallest trace(P) (two sine periods).
+TRACE_RISE_WINDOW = 4000
 #: Acceptable ARX structures of an offered estimate (the ranges of na, nb, delay).
 NA_RANGE, NB_RANGE, DELAY_RANGE = (1, 20), (1, 20), (0, 100)
 
@@ -325,6 +327,7 @@ class MiacCore:
         self._costs = np.zeros(cfg['cost_window'])
         self._cost_max = 0.0
         self._observe_reset()
+        self._trace_low: Deque[Tuple[int, float]] = deque()   # sliding minimum of trace(P)
 
         self._reference = reference_generator(cfg)
         self._supervisor = Supervisor(structure_of(cfg), self.T0, safe_design(cfg),
@@ -606,7 +609,7 @@ class MiacCore:
             self._monitor(est)
             self._decision_reason = self._cfg['tuning']
             return
-        if est is not None and self._implausible(est):
+        if est is not None and (self._trace_risen(est) or self._implausible(est)):
             return
         decision = self._supervisor.step(None if est is None else est.theta,
                                          self._health(est))
@@ -677,6 +680,26 @@ class MiacCore:
         half = n // 2
         older, newer = float(np.mean(ordered[:n - half])), float(np.mean(ordered[n - half:]))
         return newer <= PLAUSIBLE_GROWTH ** 2 * older
+
+    def _trace_risen(self, est: ModelEstimate) -> bool:
+        """Hold the gains while trace(P) is above ``trace_rise_max`` x its recent minimum."""
+        rise = self._cfg['trace_rise_max']
+        tr = est.trace_p
+        if not rise > 0.0 or not math.isfinite(tr):
+            return False
+        low, n = self._trace_low, self.n_cycles
+        while low and low[-1][1] >= tr:
+            low.pop()
+        low.append((n, tr))
+        while low[0][0] <= n - TRACE_RISE_WINDOW:
+            low.popleft()
+        floor = low[0][1]
+        if not tr > rise * floor:
+            return False
+        self._hold(f'rejected: estimator unhealthy: trace(P) {tr:.3g} > {rise:g} x its '
+                   f'minimum {floor:.3g} over the last {TRACE_RISE_WINDOW} cycles '
+                   '(covariance winding up)')
+        return True
 
     def _implausible(self, est: ModelEstimate) -> bool:
         """Refuse ``est`` when it predicts the observed-stable running loop unstable."""

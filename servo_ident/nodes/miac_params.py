@@ -146,6 +146,10 @@ SPECS = (
     Spec('trace_max', 3e6, "Identifier's trace(P) must be at most this to retune (the "
          'gains are held while the covariance winds up); 0 = no bound. Scales with the '
          "identifier's p0 (the default suits p0 = 1e6).", 0.0, 1e15),
+    Spec('trace_rise_max', 0.0, "Hold the gains while the identifier's trace(P) is above "
+         'this multiple of its smallest value over the last 4000 cycles (the covariance '
+         'winds up, the model goes wrong); 0 = off.', 0.0, 1e6,
+         check=lambda v: None if v == 0.0 or v >= 1.0 else f'must be 0 or >= 1, got {v}'),
     Spec('error_trend_max', 3.0, 'Recent over long-run prediction-error power must be at '
          'most this to retune.', 0.0, 1e6, check=_positive),
     Spec('require_white', False, "Retune only while the identifier's residuals are white."),
