@@ -63,9 +63,9 @@ miac:
     trust_cycles: 100
     max_rel_change: 0.05
     gain_filter_tau: 0.05       # [s] filter on the designed coefficients (the jitter)
-    trace_max: 3.0e+6           # hold the gains while the identifier's trace(P) winds up
-                                # (the sine's lower reversal; p0 = 1e6): smooth gains with a
-                                # fast estimator (kp CV ~0.03 after the change, not 0.23)
+    trace_max: 0.0              # 3.0e+6 holds the gains while the identifier's trace(P)
+                                # winds up (kp CV after the change 0.03, not 0.23) but fails
+                                # the 10 s demo's before-change target (README)
     plausibility_window: 1000   # refuse models that predict the observed-stable loop unstable
     radius: 0.999
     gain_sign: 1

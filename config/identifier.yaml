@@ -13,7 +13,7 @@ identifier:
     # --- estimator ---------------------------------------------------------------------
     method: awrls             # rls | wrls | awrls | kalman | ngrad | window
     p0: 1.0e6                 # initial covariance P0 = p0 I, > 0 (1e3 .. 1e9 typical);
-                              # the MIAC's trace_max (3e6) gate is set for this p0;
+                              # the MIAC's opt-in trace_max gate (3e6) suits this p0;
                               # rls/wrls on y in metres (tiny per-sample changes on a
                               # 0.1 m offset) need p0 >= 1e8 or the prior biases the a's
     theta0: []                # initial [a1..a_na, b1..b_nb] (na + nb numbers); [] = zeros

@@ -66,11 +66,13 @@ miac:
     gain_filter_tau: 0.05       # [s] first-order filter on the designed coefficients; 0 = off
                                 # (takes out the cycle-to-cycle jitter of the design)
     excitation_min: 0.0         # identifier excitation (smallest eigenvalue) must exceed this
-    trace_max: 3.0e+6           # identifier trace(P) must not exceed this; 0 = no bound.
+    trace_max: 0.0              # identifier trace(P) must not exceed this; 0 = no bound.
                                 # With the identifier's p0 = 1e6 the AWRLS runs at 2-3e6 and
                                 # winds up to 1e7-1e8 around the sine's lower reversal, where
-                                # its model goes wrong: the gains are held through it. Scale
-                                # it with p0 (with p0 = 1e8 the loop would never adapt)
+                                # its model goes wrong: 3.0e+6 holds the gains through it
+                                # (kp CV after the pressure drop 0.23 -> 0.03) but costs
+                                # tracking after the mass and pressure-rise changes and the
+                                # 10 s demo's start-up (README, "Steady gains"); scale with p0
     trace_rise_max: 0.0         # hold while trace(P) > this x its minimum over 4000 cycles
     error_trend_max: 3.0        # recent / long-run prediction-error power must not exceed
     require_white: false        # retune only while the identifier's residuals are white

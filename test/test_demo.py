@@ -172,9 +172,10 @@ def _flipped(est: ModelEstimate) -> ModelEstimate:
 
 
 def test_wild_models_and_run_time_parameters_in_the_closed_loop():
-    # the supervision chain itself: no covariance gate (it would hold before the sign check)
-    # and no coefficient filter (the running gains place the target's poles at once)
-    rig, identifier, miac = _lockstep_cores(trace_max=0.0, gain_filter_tau=0.0)
+    # the supervisor's own checks: no plausibility check (a flipped model predicts the
+    # observed-stable loop unstable and would be refused as implausible before the sign
+    # check) and no coefficient filter (the running gains place the target's poles at once)
+    rig, identifier, miac = _lockstep_cores(plausibility_window=0, gain_filter_tau=0.0)
     ms = 1_000_000
     ev = {}
 

@@ -143,9 +143,9 @@ SPECS = (
          'the filtered gains are guarded); 0 = off.', 0.0, 3600.0),
     Spec('excitation_min', 0.0, "Identifier's excitation (smallest eigenvalue) must be above "
          'this to retune.', 0.0, 1e12),
-    Spec('trace_max', 3e6, "Identifier's trace(P) must be at most this to retune (the "
+    Spec('trace_max', 0.0, "Identifier's trace(P) must be at most this to retune (the "
          'gains are held while the covariance winds up); 0 = no bound. Scales with the '
-         "identifier's p0 (the default suits p0 = 1e6).", 0.0, 1e15),
+         "identifier's p0 (3e6 suits p0 = 1e6).", 0.0, 1e15),
     Spec('trace_rise_max', 0.0, "Hold the gains while the identifier's trace(P) is above "
          'this multiple of its smallest value over the last 4000 cycles (the covariance '
          'winds up, the model goes wrong); 0 = off.', 0.0, 1e6,
