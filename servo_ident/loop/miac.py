@@ -38,6 +38,11 @@ at most :data:`PLAUSIBLE_GROWTH` times that of the older half (bounded, no growi
 oscillation). A loop that is not observed stable leaves the model to the supervisor, whose
 guard then falls back to the safe gains if it predicts the held ones unstable.
 
+Covariance gate (``trace_rise_max`` > 0, opt-in): while the estimate's ``trace(P)`` is above
+that multiple of its smallest value over the last :data:`TRACE_RISE_WINDOW` cycles (the
+covariance winding up, when the model goes wrong) the gains are held, counted as a
+rejection. The supervisor's ``trace_max`` is the same gate on an absolute bound.
+
 Which model a cycle uses (:meth:`MiacCore.waiting_for_model`). In ``realtime`` the newest
 estimate offered. In ``lockstep`` the command of sample ``k`` uses exactly the estimate of
 sample ``k - MODEL_LAG`` (the newest with a stamp at most that sample's, should the
