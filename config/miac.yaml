@@ -63,8 +63,17 @@ miac:
     radius: 0.999               # largest accepted predicted closed-loop pole modulus (0, 1)
     trust_cycles: 100           # healthy cycles in a row before the first adapted gains
     max_rel_change: 0.05        # largest relative gain change per cycle; 0 = no limit
+    gain_filter_tau: 0.05       # [s] first-order filter on the designed coefficients; 0 = off
+                                # (takes out the cycle-to-cycle jitter of the design)
     excitation_min: 0.0         # identifier excitation (smallest eigenvalue) must exceed this
-    trace_max: 0.0              # identifier trace(P) must not exceed this; 0 = no bound
+    trace_max: 0.0              # identifier trace(P) must not exceed this; 0 = no bound.
+                                # With the identifier's p0 = 1e6 the AWRLS runs at 2-3e6 and
+                                # winds up to 1e7-1e8 around the sine's lower reversal, where
+                                # its model goes wrong: 3.0e+6 holds the gains through it
+                                # (kp CV after the pressure drop 0.23 -> 0.03) but costs
+                                # tracking after the mass and pressure-rise changes and the
+                                # 10 s demo's start-up (README, "Steady gains"); scale with p0
+    trace_rise_max: 0.0         # hold while trace(P) > this x its minimum over 4000 cycles
     error_trend_max: 3.0        # recent / long-run prediction-error power must not exceed
     require_white: false        # retune only while the identifier's residuals are white
     white_min: 0.9              # white: this fraction of residual lags inside the 99 % bounds
@@ -75,6 +84,8 @@ miac:
     common_factor_tol: 0.01     # pole-zero distance below which the model has a common factor
     integrating: expected       # expected | refused | any: the cylinder is an integrator
     integrating_tol: 0.01       # tolerance of the integrating test |A(1)/A~(1)|
+    plausibility_window: 1000   # cycles the running loop is observed stable over; a model that
+                                # predicts it unstable then is refused; 0 = off
     theta_timeout: 0.1          # [s sample time] newest estimate this old: hold the gains
     overrun_skip: true          # realtime: skip the redesign of a queued (late) sample
     # --- outputs -----------------------------------------------------------------------------

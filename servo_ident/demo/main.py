@@ -25,7 +25,8 @@ import numpy as np
 
 from servo_ident.demo.check_figures import write_check_figures
 from servo_ident.demo.figures import write_figures
-from servo_ident.demo.metrics import metrics, oracle_ratios, summarise, timing
+from servo_ident.demo.metrics import (gain_smoothness, metrics, oracle_ratios, summarise,
+                                      timing)
 from servo_ident.demo.model_check import (batch_ls_thetas, final_designs, margins,
                                           model_fit, step_responses)
 from servo_ident.demo.oracle import floor_theta, oracle_theta, redesign_events, true_plants
@@ -155,6 +156,7 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
                         scenario=scenario, change=change, theta_nominal=theta_nominal,
                         reference_amplitude=float(miac_params.get('reference_amplitude',
                                                                   0.03)))
+    summary['miac'].update(gain_smoothness(miac, change_time, duration))
     summary['identified_theta']['nominal_from'] = (
         'last estimate before the change' if baseline_model == 'last' else
         f'mean estimate over [{change_time / 2.0:g}, {change_time:g}) s')
