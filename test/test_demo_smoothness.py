@@ -55,4 +55,4 @@ def test_kp_cv_and_the_settle_time_are_those_of_the_recorded_traces(tmp_path):
     expected = t[centre][bad][-1] + 1e-3 - change if bad.any() else 0.0
     assert abs(m['settle_time_after'] - expected) < 1e-9
     assert 0.0 <= m['settle_time_after'] < duration - change
-    assert summary['fixed'].get('kp_cv_before') is None   # the MIAC's figures only
+    assert summary['fixed']['kp_cv_before'] < 1e-12      # frozen gains: no spread

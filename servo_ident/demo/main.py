@@ -156,7 +156,6 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
                         scenario=scenario, change=change, theta_nominal=theta_nominal,
                         reference_amplitude=float(miac_params.get('reference_amplitude',
                                                                   0.03)))
-    summary['miac'].update(gain_smoothness(miac, change_time, duration))
     summary['identified_theta']['nominal_from'] = (
         'last estimate before the change' if baseline_model == 'last' else
         f'mean estimate over [{change_time / 2.0:g}, {change_time:g}) s')
@@ -169,6 +168,8 @@ def run_demo(params_file: os.PathLike, out_dir: os.PathLike, *, duration: float 
         summary['oracle'] = None
         summary['oracle_skipped'] = ('--processes: the oracle needs a run-time redesign of '
                                      'the MIAC; use --runner cores or nodes')
+    for name, trace in runs.items():   # kp's steadiness, the same keys for every run
+        summary[name].update(gain_smoothness(trace, change_time, duration))
     summary['oracle_model'] = {
         'reduction': 'linearised plant (piston at rest at the reference offset) ZOH-sampled, '
                      'pole-zero pairs closer than common_factor_tol cancelled, then fitted '

@@ -573,7 +573,8 @@ class MiacCore:
         obs = self._obs_e2
         if obs.size:
             i = self._obs_count % obs.size
-            obs[i] = (r - y) ** 2
+            e = r - y
+            obs[i] = e * e       # (no OverflowError on a huge finite position: inf)
             self._obs_sat[i] = saturated
             self._obs_count += 1
         if saturated:
