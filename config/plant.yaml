@@ -10,6 +10,13 @@ plant:
     # --- node ------------------------------------------------------------------------------
     mode: realtime              # realtime (wall-clock timer, ZOH of the latest command) |
                                 # lockstep (advance on the sample's command, publish /clock)
+    loop: python                # python (a ROS timer per sample, commands from /servo/command)
+                                # | compiled (one compiled loop thread running the MIAC's PID:
+                                # compose plant identifier miac, config/realtime.yaml)
+    drain_period: 0.01          # compiled: wall s between drains of the loop's records
+    publish_decimation: 1       # [run time] compiled: joint_states / applied_command for every
+                                # n-th sample (/servo/loop/records: every record, per drain)
+    rt_priority: 80             # compiled: SCHED_FIFO priority of the loop thread; 0 = don't ask
     seed: 0                     # measurement-noise seed: same seed + commands = same run
     initial_position: 0.1       # start at rest here, valve centred [m], within the stroke
     command_timeout: 0.1        # [run time] watchdog: no valid command for this long (plant

@@ -566,6 +566,39 @@ class MiacCore:
         return CycleRecord(t, r, y, r - y, command, w, kp, ki, kd, radius, source, saturated,
                            reason, used, cost)
 
+    def redesign_after(self, stamp_ns: int, saturated: bool = False,
+                       redesign: bool = True) -> Design:
+        """
+        Run the second half of :meth:`step` for a command computed elsewhere; return the design.
+
+        For a loop that runs this core's PID law itself (the compiled loop,
+        :mod:`servo_ident.loop.attached`): the sample ``stamp_ns`` has had its command, so
+        the cycle is counted (``saturated``: that command hit a limit) and, unless
+        ``redesign`` is false (counted as skipped, as in :meth:`step`), the supervisor runs
+        on the newest estimate offered, exactly as :meth:`step` does after its command in
+        ``realtime`` sync. The returned design is the one for the next command; this
+        core's PID executor is not stepped. Realtime sync only (ValueError otherwise).
+        """
+        if self.lockstep:
+            raise ValueError('redesign_after runs the realtime redesign; this core is lockstep')
+        start = time.perf_counter_ns()
+        if self._t_first is None:
+            self._t_first = stamp_ns
+        self._t = (stamp_ns - self._t_first) * 1e-9
+        self._stamps.append(stamp_ns)
+        self.n_cycles += 1
+        if saturated:
+            self.n_saturated += 1
+        if redesign:
+            self._redesign(stamp_ns)
+        else:
+            self.n_retune_skipped += 1
+        cost = (time.perf_counter_ns() - start) * 1e-3
+        self._costs[(self.n_cycles - 1) % self._costs.size] = cost
+        if cost > self._cost_max:
+            self._cost_max = cost
+        return self._design
+
     def _redesign(self, target: Optional[int]) -> None:
         """Run the supervisor (or the monitor) on the estimate selected for ``target``."""
         est = self._select(target)

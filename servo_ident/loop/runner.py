@@ -174,6 +174,14 @@ class RealtimeRunner:
             self.params = new
             return new
 
+    def plant_params_problem(self, **changes: Any) -> Optional[str]:
+        """Return why :meth:`set_plant_params` would refuse ``changes``, or None."""
+        try:
+            self._checked_params(changes)
+        except ValueError as exc:
+            return str(exc)
+        return None
+
     def _checked_params(self, changes: Mapping[str, Any]) -> PlantParams:
         """Return the parameters with ``changes``, or raise ValueError (the reason)."""
         fixed = sorted(set(changes) & set(FIXED_PARAMS))

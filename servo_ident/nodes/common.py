@@ -234,7 +234,11 @@ def run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Sequen
 
     Each node reads its own section of the params file (by node name). What composing
     saves is the process boundary between them: their messages to each other stay in the
-    process and one executor wakes up per sample instead of one per node.
+    process and one executor wakes up per sample instead of one per node. Once all are
+    built, each node's ``compose(nodes)`` (if it has one) is called with the list: the
+    plant's compiled loop attaches the MIAC and the identifier there
+    (:mod:`servo_ident.nodes.attached`); its ValueError is a start-up error like a bad
+    parameter.
 
     Ctrl-C (or SIGTERM) is a normal way to stop, wherever it lands: during start-up,
     between construction and spin, in the spin or in the clean-up after it. Each of those
@@ -260,6 +264,11 @@ def _run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Seque
                 if len(node_classes) > 1:
                     where = f'{getattr(node_class, "executable", node_class.__name__)}: '
                 nodes.append(node_class())
+            for node in nodes:   # e.g. the plant's compiled loop takes the MIAC in
+                where = f'{getattr(node, "executable", type(node).__name__)}: '
+                compose = getattr(node, 'compose', None)
+                if callable(compose):
+                    compose(nodes)
         except (ParameterException, ValueError, TypeError) as exc:
             if not rclpy.ok():  # a Ctrl-C surfacing as one of these (numba's JIT wraps it)
                 return 0

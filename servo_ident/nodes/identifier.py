@@ -181,10 +181,13 @@ class Identifier(Node):
                                                common.MONITOR_QOS)
         self._pub_diag = publisher(DiagnosticArray, '/diagnostics', common.DIAGNOSTICS_QOS)
         core = self._core
-        self.create_subscription(JointState, '/servo/applied_command', lambda m: self._on_sample(
-            m, self._u_sel, core.offer_u), common.SAMPLE_QOS)
-        self.create_subscription(JointState, '/servo/joint_states', lambda m: self._on_sample(
-            m, self._y_sel, core.offer_y), common.SAMPLE_QOS)
+        self._subs = [
+            self.create_subscription(JointState, '/servo/applied_command',
+                                     lambda m: self._on_sample(m, self._u_sel, core.offer_u),
+                                     common.SAMPLE_QOS),
+            self.create_subscription(JointState, '/servo/joint_states',
+                                     lambda m: self._on_sample(m, self._y_sel, core.offer_y),
+                                     common.SAMPLE_QOS)]
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -254,6 +257,22 @@ class Identifier(Node):
             self.n_malformed += 1
             return
         self._publish(offer(common.stamp_to_ns(msg.header.stamp), v))
+
+    def attach_loop(self) -> None:
+        """
+        Stop taking samples from topics: the plant's compiled loop feeds the core directly.
+
+        Its drain offers every record's position and applied command to the core (in
+        sample order, :mod:`servo_ident.loop.attached`) and hands the updates to
+        :meth:`publish_steps`. ``u_joint``/``y_joint`` and the fields then have no effect.
+        """
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self._subs = []
+
+    def publish_steps(self, steps: list) -> None:
+        """Publish updates the core made on records of the compiled loop (and reports)."""
+        self._publish(steps)
 
     def _publish(self, steps: list) -> None:
         """Publish each update of the core, then the reports that fell due on sample time."""

@@ -47,6 +47,7 @@ import time
 from typing import Any, Dict, Mapping, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -57,7 +58,8 @@ from servo_ident.control.design import Design
 from servo_ident.control.model import ArxModel
 from servo_ident.control.supervision import Supervisor
 from servo_ident.loop.estimate import from_fields
-from servo_ident.loop.miac import config_problem, MiacCore, reference_generator, STATE_LABELS
+from servo_ident.loop.miac import (config_problem, MiacCore, REFERENCE, reference_generator,
+                                   SOURCES, STATE_LABELS)
 from servo_ident.nodes import common
 from servo_ident.nodes.miac_params import SPECS
 # (flake8-import-order sorts servo_ident alphabetically among the third-party packages)
@@ -73,7 +75,9 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 
 #: Node-only parameters (the core ignores them).
 NODE_ONLY = frozenset(('y_joint', 'overrun_skip', 'publish_state', 'diagnostics_period',
-                       'model_wait_timeout', 'record'))
+                       'model_wait_timeout', 'record', 'publish_decimation'))
+#: Settings compiled into the plant's loop when it runs this core's law: fixed while it runs.
+COMPILED_IN = REFERENCE | {'u_min', 'u_max'}
 
 
 class Miac(Node):
@@ -129,8 +133,11 @@ class Miac(Node):
                                                     STATE_QOS))
         self._pub_diag = tap(self.create_publisher(DiagnosticArray, '/diagnostics',
                                                    common.DIAGNOSTICS_QOS))
-        self.create_subscription(JointState, '/servo/joint_states', self._on_joint, qos)
-        self.create_subscription(JointState, '/servo/ident/model', self._on_model, qos)
+        self._sub_joint = self.create_subscription(JointState, '/servo/joint_states',
+                                                   self._on_joint, qos)
+        self._sub_model = self.create_subscription(JointState, '/servo/ident/model',
+                                                   self._on_model, qos)
+        self._attached = False   # the plant's compiled loop runs this core's law
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.1, self._on_wall_tick, clock=steady)
         self.add_post_set_parameters_callback(self._post_set)
@@ -176,6 +183,11 @@ class Miac(Node):
     def _cross_check(self, proposed: Mapping[str, Any]) -> Optional[str]:
         if self._core is None:
             return None  # during declaration; the whole set is checked after it
+        fixed = sorted(k for k in set(proposed) & COMPILED_IN
+                       if self._attached and proposed[k] != self._cfg[k])
+        if fixed:
+            return (f'{", ".join(fixed)} cannot change while the compiled loop runs (compiled '
+                    'into it at start-up)')
         return self._core.check({k: v for k, v in proposed.items()
                                  if k in self._cfg and k not in NODE_ONLY})
 
@@ -274,6 +286,64 @@ class Miac(Node):
         if last is None or self._core.lockstep:
             return False
         return 2 * (arrival - last[0]) < stamp - last[1]
+
+    # -- attached to the plant's compiled loop (servo_ident.nodes.attached) ---------------
+
+    def attach_loop(self, with_identifier: bool) -> None:
+        """
+        Stop taking samples from topics: the plant's compiled loop runs this core's law.
+
+        The joint states then come as records (:meth:`publish_records`); the estimates too
+        when the identifier is in the loop's process (``with_identifier``), else still from
+        ``/servo/ident/model``. The settings of :data:`COMPILED_IN` become fixed.
+        """
+        self._attached = True
+        self.destroy_subscription(self._sub_joint)
+        if with_identifier:
+            self.destroy_subscription(self._sub_model)
+
+    def publish_records(self, records, stamps, gains_of) -> None:
+        """
+        Publish the MIAC's topics for the records of one drain (the core has run them).
+
+        /servo/command, /servo/reference, /servo/miac/gains and /servo/miac/state for every
+        ``publish_decimation``-th sample (by ``k``); ``gains_of(gains_id)`` returns the
+        :class:`~servo_ident.loop.attached.GainsSet` that computed a record.
+        /diagnostics every ``diagnostics_period`` of sample time, as :meth:`_cycle`.
+        """
+        if records.size == 0:
+            return
+        cfg = self._cfg
+        n = cfg['publish_decimation']
+        period_ns = int(round(cfg['sample_time'] * 1e9))
+        for i in np.flatnonzero(records['k'] % n == 0).tolist():
+            rec = records[i]
+            self._command_msg.data = float(rec['command'])
+            self._pub_command.publish(self._command_msg)
+            self._reference_msg.data = float(rec['reference'])
+            self._pub_reference.publish(self._reference_msg)
+            gains = gains_of(int(rec['gains_id']))
+            kp, ki, kd = gains.design.gains
+            self._gains_msg.data = array.array('d', (kp, ki, kd))
+            self._pub_gains.publish(self._gains_msg)
+            if cfg['publish_state']:
+                command = float(rec['command'])
+                row = (int(rec['k']) * period_ns * 1e-9, float(rec['reference']),
+                       float(rec['position']), float(rec['error']), command,
+                       float(rec['dither']), kp, ki, kd, gains.radius,
+                       SOURCES[gains.source], float(command <= cfg['u_min']
+                                                    or command >= cfg['u_max']),
+                       rec['compute_ns'] * 1e-3)
+                self._state_msg.data = array.array('d', row)
+                self._pub_state.publish(self._state_msg)
+        stamp = int(stamps[-1])
+        self._last_stamp = stamp
+        period = int(round(cfg['diagnostics_period'] * 1e9))
+        next_diag = self._next_diag
+        if next_diag is None or stamp >= next_diag or stamp < next_diag - period:
+            self._next_diag = stamp + period
+            if next_diag is not None:
+                self._publish_diagnostics(common.ns_to_stamp(stamp))
 
     # -- diagnostics --------------------------------------------------------------------------
 

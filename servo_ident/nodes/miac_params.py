@@ -170,6 +170,10 @@ SPECS = (
          'stall then drains at the cost of the PID alone.'),
     # -- outputs ------------------------------------------------------------------------
     Spec('publish_state', True, 'Publish /servo/miac/state every cycle.'),
+    Spec('publish_decimation', 1, "Attached to the plant's compiled loop (loop compiled): "
+         'publish /servo/command, /servo/reference, /servo/miac/gains and /servo/miac/state '
+         "for every n-th sample (the plant's /servo/loop/records carries every record).",
+         1, 1_000_000),
     Spec('diagnostics_period', 0.5, 'Sample time between /diagnostics messages [s] (once '
          'a wall second while no samples come).', 0.001, 3600.0),
     Spec('cost_window', 1000, 'Cycles in the cost statistics on /diagnostics.',

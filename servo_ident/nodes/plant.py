@@ -102,8 +102,10 @@ class Plant(Node):
                                                    common.DIAGNOSTICS_QOS))
         self._pub_clock = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
                            if self._lockstep else None)
-        self._sub_command = self.create_subscription(Float64, '/servo/command',
-                                                     self._on_command, qos)
+        self._compiled = cfg['loop'] == 'compiled'
+        self._attached = None   # the compiled loop with the MIAC (compose)
+        self._sub_command = None if self._compiled else self.create_subscription(
+            Float64, '/servo/command', self._on_command, qos)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._joint_msg = JointState(name=['piston'], position=[0.0], velocity=[0.0],
                                      effort=[0.0])
@@ -121,6 +123,7 @@ class Plant(Node):
         else:
             self._sched = sch.RealtimeScheduler(ts_ns, self._now(), timeout_ns,
                                                 thresholds(cfg))
+        if not self._lockstep and not self._compiled:
             self.create_timer(params.sample_time, self._on_tick, clock=self._steady)
             self.create_timer(1.0, self._on_wall_second, clock=self._steady)
         self.add_post_set_parameters_callback(self._post_set)
@@ -128,7 +131,29 @@ class Plant(Node):
         self.get_logger().info(
             f'{cfg["mode"]} stand at {1.0 / params.sample_time:g} Hz, {params.substeps} RK4 '
             f'substeps, mass {params.mass:g} kg, load {params.load_force:g} N, supply '
-            f'{params.supply_pressure / 1e5:g} bar; physics ready in {self.jit_seconds:.2f} s')
+            f'{params.supply_pressure / 1e5:g} bar; physics ready in {self.jit_seconds:.2f} s'
+            + ('; compiled loop: waiting for the MIAC (compose)' if self._compiled else ''))
+
+    def compose(self, nodes) -> None:
+        """
+        Attach the MIAC (and the identifier) of ``nodes`` to the compiled loop (``loop``).
+
+        Called by :func:`servo_ident.nodes.common.run_nodes` once every node of the process
+        is built; nothing to do with ``loop`` python. ValueError (one line, exit 2) when the
+        compiled loop has no MIAC to run or the nodes' settings do not fit together.
+        """
+        if not self._compiled or self._attached is not None:
+            return
+        by_name = {getattr(n, 'executable', ''): n for n in nodes}
+        if 'miac' not in by_name:
+            raise ValueError("loop compiled runs the MIAC's PID law inside the plant's loop: "
+                             'start them together, compose plant identifier miac --ros-args '
+                             '--params-file config/realtime.yaml')
+        from servo_ident.nodes.attached import AttachedLayout
+        self._attached = AttachedLayout(self, by_name['miac'], by_name.get('identifier'))
+
+    attached = property(lambda self: self._attached,
+                        doc='The compiled loop and what runs beside it (None: python loop).')
 
     # -- views for tests and benchmarks -------------------------------------------------
 
@@ -158,11 +183,17 @@ class Plant(Node):
     def _cross_check(self, proposed: Mapping[str, Any]) -> Optional[str]:
         if not self._ready:
             return None  # during declaration; the whole set is checked after it
-        return config_problem({**self._cfg, **proposed})
+        problem = config_problem({**self._cfg, **proposed})
+        if problem is None and self._attached is not None:
+            problem = self._attached.plant_problem(proposed)
+        return problem
 
     def _post_set(self, params) -> None:
         changes = {p.name: p.value for p in params if p.name in self._cfg}
         self._cfg.update(changes)
+        if self._attached is not None:
+            self._attached.reconfigure(changes)
+            return
         text = change_plant(self.stand, changes)
         if text:
             self.get_logger().info(f'plant changed at t = {self.stand.t:.4f} s: {text} '
@@ -295,7 +326,9 @@ class Plant(Node):
         self._pub_diag.publish(DiagnosticArray(header=self._joint_msg.header, status=[status]))
 
     def close(self) -> None:
-        """Close the bag of ``record`` (called by common.run and the test harness)."""
+        """Stop the compiled loop, close the bag (called by common.run, the test harness)."""
+        if self._attached is not None:
+            self._attached.close()
         recorder, self._recorder = self._recorder, None
         if recorder is not None:
             recorder.close()

@@ -30,6 +30,8 @@ from servo_ident.nodes import common
 from servo_ident.plant import describe, PlantParams, TestStand
 
 MODES = ('realtime', 'lockstep')
+#: What runs the samples: the node's Python timer, or the compiled loop with the MIAC attached.
+LOOPS = ('python', 'compiled')
 #: PlantParams fields that may change while the stand runs (state kept).
 RUNTIME = frozenset(('mass', 'load_force', 'supply_pressure', 'supply_tau', 'bulk_modulus',
                      'leakage', 'friction_coulomb', 'friction_static', 'stribeck_velocity',
@@ -63,6 +65,21 @@ NODE_SPECS = (
     Spec('mode', 'realtime', 'Time mode: realtime = wall-clock timer at the sample time; '
          'lockstep = advance when the command for the current sample arrives (or '
          'lockstep_timeout passes), publish /clock.', choices=MODES, read_only=True),
+    Spec('loop', 'python', 'What runs the samples in realtime mode: python = a ROS timer '
+         'per sample, commands from /servo/command; compiled = one compiled loop thread at '
+         "absolute deadlines running the MIAC's PID law itself (compose plant [identifier] "
+         'miac, config/realtime.yaml; the 1 kHz layout, docs/design.md "The real-time '
+         'loop").', choices=LOOPS, read_only=True),
+    Spec('drain_period', 0.01, 'loop = compiled: wall seconds between two drains of the '
+         "loop's records (identifier, redesign, topics; the new gains reach the loop at the "
+         'next cycle after a drain).', 0.001, 1.0, read_only=True),
+    Spec('publish_decimation', 1, 'loop = compiled: publish /servo/joint_states and '
+         '/servo/applied_command for every n-th sample (1 = every sample); '
+         '/servo/loop/records carries every record in one message per drain either way.',
+         1, 1_000_000),
+    Spec('rt_priority', 80, 'loop = compiled: SCHED_FIFO priority asked for the loop thread '
+         '(needs CAP_SYS_NICE or an rtprio limit; refused: the default policy, reported in '
+         '/diagnostics scheduler); 0 = do not ask.', 0, 99, read_only=True),
     Spec('seed', 0, 'Seed of the measurement noise: the same seed and commands give the '
          'same run.', 0, 2 ** 31 - 1, read_only=True),
     Spec('initial_position', 0.1, 'Initial piston position [m], at rest with the valve '
@@ -112,6 +129,8 @@ def config_problem(cfg: Mapping[str, Any]) -> Optional[str]:
         thresholds(cfg)
     except ValueError as exc:
         return str(exc)
+    if cfg['loop'] == 'compiled' and cfg['mode'] != 'realtime':
+        return f"loop compiled runs in real time: mode must be realtime, got {cfg['mode']!r}"
     if cfg['initial_position'] > params.stroke:
         return (f'initial_position ({cfg["initial_position"]:g} m) must be within the stroke '
                 f'({params.stroke:g} m)')

@@ -1,0 +1,31 @@
+# The 1 kHz layout (README "Real time"): plant, identifier and MIAC in one process, the plant's
+# compiled loop running the MIAC's PID law at absolute deadlines.
+#   ros2 run servo_ident compose plant identifier miac --ros-args \
+#       --params-file config/realtime.yaml
+# Every parameter not set here has its default of config/{plant,identifier,miac}.yaml (same
+# names, same meaning). Sample -> PID step -> command happens in the loop thread; every
+# drain_period the plant takes the loop's records, the identifier learns from each of them,
+# the MIAC's supervisor redesigns on the newest estimate for each of them, and the new gains
+# reach the loop at its next cycle.
+plant:
+  ros__parameters:
+    mode: realtime
+    loop: compiled              # the compiled loop, with the MIAC attached
+    sample_time: 0.001          # 1 kHz
+    drain_period: 0.01          # records taken (identifier, redesign, topics) every 10 ms
+    publish_decimation: 1       # every sample on /servo/joint_states and applied_command
+    rt_priority: 80             # SCHED_FIFO 80 for the loop thread when permitted
+    publish_pressures: false    # the compiled loop reads position and force only
+    diagnostics_period: 0.5     # [wall s] plant /diagnostics at 2 Hz
+identifier:
+  ros__parameters:
+    order: 3
+    method: awrls
+    sample_time: 0.001
+miac:
+  ros__parameters:
+    sync: realtime              # the compiled loop runs in real time
+    sample_time: 0.001
+    publish_decimation: 10      # command, reference, gains, state at 100 Hz (loop/records:
+                                # every record)
+    diagnostics_period: 0.5
