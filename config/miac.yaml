@@ -81,6 +81,8 @@ miac:
     publish_state: true         # /servo/miac/state every cycle (the demo records it)
     publish_decimation: 1       # attached to the plant's compiled loop: command, reference,
                                 # gains and state for every n-th sample (loop/records: all)
+    redesign_decimation: 1      # attached to the compiled loop: redesign for every n-th
+                                # sample (trust_cycles, max_rel_change count redesigns)
     diagnostics_period: 0.5     # [s sample time] between /diagnostics
     cost_window: 1000           # cycles in the cost statistics (median / max us)
     record: ''                  # rosbag2 directory of what the MIAC publishes; '' = off

@@ -5,8 +5,8 @@
 # Every parameter not set here has its default of config/{plant,identifier,miac}.yaml (same
 # names, same meaning). Sample -> PID step -> command happens in the loop thread; every
 # drain_period the plant takes the loop's records, the identifier learns from each of them,
-# the MIAC's supervisor redesigns on the newest estimate for each of them, and the new gains
-# reach the loop at its next cycle.
+# the MIAC's supervisor redesigns on the newest estimate (every redesign_decimation-th
+# sample), and the new gains reach the loop at its next cycle.
 plant:
   ros__parameters:
     mode: realtime
@@ -28,4 +28,7 @@ miac:
     sample_time: 0.001
     publish_decimation: 10      # command, reference, gains, state at 100 Hz (loop/records:
                                 # every record)
+    redesign_decimation: 10     # the supervisor at 100 Hz on the newest estimate (~0.4 ms a
+                                # redesign: every sample would take ~40 % of a core)
+    trust_cycles: 10            # 10 healthy redesigns = 0.1 s, as 100 cycles at 1 kHz
     diagnostics_period: 0.5

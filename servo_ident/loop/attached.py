@@ -27,10 +27,12 @@ records the loop wrote since the last call and, per record in sample order,
    :func:`~servo_ident.loop.lockstep.run_lockstep` does), and its estimates to the
    :class:`~servo_ident.loop.miac.MiacCore`;
 2. runs the MIAC's redesign for that sample (:meth:`MiacCore.redesign_after`): the
-   supervisor on the newest estimate, once per sample as the MIAC node does. With
-   ``overrun_skip`` a record more than ``drain_period_ns`` older than the newest of its
-   batch was queued behind a slow drain: its redesign is skipped (counted), as the node
-   skips the redesign of a queued joint state;
+   supervisor on the newest estimate, for every ``redesign_every``-th sample (by ``k``;
+   1: every sample, as the MIAC node does; the supervisor's ``trust_cycles`` and
+   ``max_rel_change`` count redesigns). With ``overrun_skip`` a record more than
+   ``drain_period_ns`` older than the newest of its batch was queued behind a slow drain:
+   its redesign is skipped (counted), as the node skips the redesign of a queued joint
+   state;
 
 and then hands the design to the loop when it changed (:meth:`RealtimeRunner.set_gains`;
 the loop takes it at its next cycle, so the gains take effect one drain later than in the
@@ -110,6 +112,8 @@ class AttachedLoop:
         How often the caller drains [ns]; the queued-record limit of ``overrun_skip``.
     overrun_skip : bool
         Skip the redesign of queued records (module docstring).
+    redesign_every : int
+        Redesign for every n-th sample (module docstring).
     priority : int or None
         SCHED_FIFO priority of the loop thread (None: do not ask).
     ring_capacity : int
@@ -121,7 +125,7 @@ class AttachedLoop:
                  identifier: Optional[IdentifierCore] = None, *, seed: int = 0, x0=None,
                  thresholds: HealthThresholds = HealthThresholds(),
                  drain_period_ns: int = 10_000_000, overrun_skip: bool = True,
-                 priority: Optional[int] = 80, ring_capacity: int = 1 << 16) -> None:
+                 redesign_every: int = 1, priority: Optional[int] = 80, ring_capacity: int = 1 << 16) -> None:
         problem = attach_problem(params, miac.config,
                                  identifier.config if identifier is not None else None)
         if problem:
@@ -137,6 +141,11 @@ class AttachedLoop:
         self.period_ns = self.runner.period_ns
         self.drain_period_ns = int(drain_period_ns)
         self.overrun_skip = bool(overrun_skip)
+        if isinstance(redesign_every, bool) or not isinstance(redesign_every, int) \
+                or redesign_every < 1:
+            raise ValueError(f'redesign_every must be a positive integer, got '
+                             f'{redesign_every!r}')
+        self.redesign_every = redesign_every
         self.health = HealthMonitor(thresholds)
         self.designs: Dict[int, GainsSet] = {0: GainsSet(miac.design, miac.radius,
                                                          miac.source)}
@@ -187,6 +196,7 @@ class AttachedLoop:
             origin = self.stamp_offset_ns
             newest = int(rows['k'][-1])
             queued = (self.drain_period_ns // self.period_ns) if self.overrun_skip else None
+            every = self.redesign_every
             for k, stamp, y, u, flags in zip(rows['k'].tolist(), rows['stamp_ns'].tolist(),
                                              rows['position'].tolist(),
                                              rows['applied'].tolist(),
@@ -197,8 +207,9 @@ class AttachedLoop:
                     for step in new:
                         miac.offer_model(step.estimate)
                     steps.extend(new)
+                overrun = queued is not None and newest - k > queued
                 miac.redesign_after(stamp, bool(flags & rt.FLAG_SATURATED),
-                                    redesign=queued is None or newest - k <= queued)
+                                    redesign=k % every == 0 and not overrun, overrun=overrun)
             self.sync_gains()
         return Drained(rows, steps, self.stamp_offset_ns)
 

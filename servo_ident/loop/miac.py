@@ -567,16 +567,17 @@ class MiacCore:
                            reason, used, cost)
 
     def redesign_after(self, stamp_ns: int, saturated: bool = False,
-                       redesign: bool = True) -> Design:
+                       redesign: bool = True, overrun: bool = True) -> Design:
         """
         Run the second half of :meth:`step` for a command computed elsewhere; return the design.
 
         For a loop that runs this core's PID law itself (the compiled loop,
         :mod:`servo_ident.loop.attached`): the sample ``stamp_ns`` has had its command, so
         the cycle is counted (``saturated``: that command hit a limit) and, unless
-        ``redesign`` is false (counted as skipped, as in :meth:`step`), the supervisor runs
-        on the newest estimate offered, exactly as :meth:`step` does after its command in
-        ``realtime`` sync. The returned design is the one for the next command; this
+        ``redesign`` is false, the supervisor runs on the newest estimate offered, exactly
+        as :meth:`step` does after its command in ``realtime`` sync. A redesign left out
+        because of an ``overrun`` is counted as in :meth:`step`; one left out by a
+        decimation (``overrun`` false) is not. The returned design is the one for the next command; this
         core's PID executor is not stepped. Realtime sync only (ValueError otherwise).
         """
         if self.lockstep:
@@ -591,7 +592,7 @@ class MiacCore:
             self.n_saturated += 1
         if redesign:
             self._redesign(stamp_ns)
-        else:
+        elif overrun:
             self.n_retune_skipped += 1
         cost = (time.perf_counter_ns() - start) * 1e-3
         self._costs[(self.n_cycles - 1) % self._costs.size] = cost

@@ -86,6 +86,7 @@ class AttachedLayout:
             thresholds=thresholds(cfg),
             drain_period_ns=int(round(cfg['drain_period'] * 1e9)),
             overrun_skip=miac._cfg['overrun_skip'],
+            redesign_every=miac._cfg['redesign_decimation'],
             priority=cfg['rt_priority'] or None)
         miac.attach_loop(with_identifier=identifier is not None)
         if identifier is not None:

@@ -75,7 +75,8 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 
 #: Node-only parameters (the core ignores them).
 NODE_ONLY = frozenset(('y_joint', 'overrun_skip', 'publish_state', 'diagnostics_period',
-                       'model_wait_timeout', 'record', 'publish_decimation'))
+                       'model_wait_timeout', 'record', 'publish_decimation',
+                       'redesign_decimation'))
 #: Settings compiled into the plant's loop when it runs this core's law: fixed while it runs.
 COMPILED_IN = REFERENCE | {'u_min', 'u_max'}
 

@@ -174,6 +174,9 @@ SPECS = (
          'publish /servo/command, /servo/reference, /servo/miac/gains and /servo/miac/state '
          "for every n-th sample (the plant's /servo/loop/records carries every record).",
          1, 1_000_000),
+    Spec('redesign_decimation', 1, "Attached to the plant's compiled loop: run the "
+         'redesign for every n-th sample (1 = every sample, as this node does from topics); '
+         'trust_cycles and max_rel_change then count redesigns.', 1, 1_000_000),
     Spec('diagnostics_period', 0.5, 'Sample time between /diagnostics messages [s] (once '
          'a wall second while no samples come).', 0.001, 3600.0),
     Spec('cost_window', 1000, 'Cycles in the cost statistics on /diagnostics.',

@@ -1,0 +1,278 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The compiled loop with the MIAC attached keeps the semantics of the cores (docs/design.md).
+
+Oracle: the cores closed in lockstep without ROS (loop/lockstep.py: SimulatedRig,
+IdentifierCore, MiacCore from the shipped config). The compiled loop replayed with the gain
+changes at the samples where the lockstep run's designs took effect, and the same plant
+change, must give the same commands and positions bit for bit. Then the attached layout's
+own bookkeeping (loop/attached.py) and, slow-marked, the composed ROS layout of
+config/realtime.yaml.
+"""
+
+import math
+import time
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rcl_interfaces.srv import GetParameters, SetParameters
+import yaml
+
+from servo_ident.loop import realtime as rt
+from servo_ident.loop.attached import AttachedLoop
+from servo_ident.loop.identifier import DEFAULTS, IdentifierCore
+from servo_ident.loop.lockstep import run_lockstep
+from servo_ident.loop.miac import MiacCore, reference_generator, safe_design
+from servo_ident.loop.rig import SimulatedRig
+from servo_ident.loop.runner import RealtimeRunner
+from servo_ident.plant import initial_state, PlantParams
+
+from conftest import ROOT
+
+T_NS = 1_000_000
+N = 1600
+CHANGE_K = 900          # the plant change: mass 100 -> 250 kg, supply 10 -> 6 MPa
+CHANGE = {'mass': 250.0, 'supply_pressure': 6e6}
+
+
+def shipped(name: str, node: str) -> dict:
+    """Return a node's section of ``config/<name>.yaml`` (YAML 1.1 '1.0e6' as a float)."""
+    cfg = yaml.safe_load((ROOT / 'config' / f'{name}.yaml').read_text())[node]
+    cfg = cfg['ros__parameters']
+    for k, v in cfg.items():
+        if isinstance(v, str):
+            try:
+                cfg[k] = float(v)
+            except ValueError:
+                pass
+    return cfg
+
+
+def miac_config(sync: str) -> dict:
+    return {**shipped('miac', 'miac'), 'sync': sync}
+
+
+def identifier_config() -> dict:
+    cfg = shipped('identifier', 'identifier')
+    return {k: v for k, v in cfg.items() if k in DEFAULTS}
+
+
+def test_replay_with_the_lockstep_gain_changes_is_bit_identical():
+    params = PlantParams()
+    x0 = initial_state(params, 0.1)
+    rig = SimulatedRig.build(params, seed=0, x0=x0)
+    miac = MiacCore(miac_config('lockstep'))
+    ident = IdentifierCore(identifier_config())
+    changes, sent = {}, [miac.design]
+
+    def on_cycle(k):
+        assert not miac.waiting_for_model((k + 1) * T_NS)   # its redesign ran in cycle k
+        if miac.design is not sent[0]:   # the design the command of k + 1 uses
+            changes[k + 1] = sent[0] = miac.design
+
+    lock = run_lockstep(rig, ident, miac, N, T_NS,
+                        events={CHANGE_K: lambda: rig.stand.set_params(**CHANGE)},
+                        on_cycle=on_cycle)
+    assert miac.source == 'adapted' and len(changes) > 100      # the MIAC adapted
+    assert any(k > CHANGE_K for k in changes)
+
+    cfg = miac.config
+    runner = RealtimeRunner(params, seed=0, x0=x0, generator=reference_generator(cfg),
+                            gains=safe_design(cfg), u_min=cfg['u_min'], u_max=cfg['u_max'],
+                            priority=None)
+    out = runner.replay(N, changes=changes, plant_changes={CHANGE_K: CHANGE})
+    np.testing.assert_array_equal(out['k'], np.arange(N))
+    np.testing.assert_array_equal(out['command'], lock.state[:, 4])
+    np.testing.assert_array_equal(out['position'], lock.state[:, 2])
+    np.testing.assert_array_equal(out['applied'], lock.applied)
+    np.testing.assert_array_equal(out['reference'], lock.state[:, 1])
+    # each sample ran the gains the lockstep command used (ids in order of the changes)
+    ks = np.array(sorted(changes))
+    ids = np.searchsorted(ks, np.arange(N), side='right')
+    np.testing.assert_array_equal(out['gains_id'], ids)
+    designs = [safe_design(cfg)] + [changes[k] for k in ks]
+    kp = np.array([designs[i].gains[0] for i in ids])
+    np.testing.assert_array_equal(kp, lock.state[:, 6])
+
+
+def test_redesign_after_is_the_redesign_half_of_step():
+    """Two realtime cores offered the same estimates: step() and redesign_after agree."""
+    params = PlantParams()
+    cfg = miac_config('realtime')
+    runner = RealtimeRunner(params, seed=1, x0=initial_state(params, 0.1),
+                            generator=reference_generator(cfg), gains=safe_design(cfg),
+                            priority=None)
+    rows = runner.replay(800)
+    ident = IdentifierCore(identifier_config())
+    a, b = MiacCore(cfg), MiacCore(cfg)
+    changed = 0
+    for rec in rows:
+        stamp = int(rec['stamp_ns'])
+        for step in list(ident.offer_y(stamp, float(rec['position']))) + \
+                list(ident.offer_u(stamp, float(rec['applied']))):
+            a.offer_model(step.estimate)
+            b.offer_model(step.estimate)
+        cycle = a.step(stamp, float(rec['position']))
+        before = b.design
+        design = b.redesign_after(stamp, cycle.saturated)
+        changed += design is not before
+        assert design.q == a.design.q and design.r == a.design.r
+        assert (b.source, b.radius) == (a.source, a.radius) or math.isnan(a.radius)
+    assert changed > 50 and b.source == 'adapted'
+    ca, cb = a.counters(), b.counters()
+    for key in ('cycles', 'accepted_cycles', 'rejected_cycles', 'saturated_cycles',
+                'models_received', 'last_decision'):
+        assert ca[key] == cb[key], key
+    b.redesign_after(int(rows[-1]['stamp_ns']) + T_NS, redesign=False)
+    assert b.counters()['retunes_skipped_overrun'] == 1
+    with pytest.raises(ValueError, match='lockstep'):
+        MiacCore(miac_config('lockstep')).redesign_after(0)
+
+
+def test_attached_loop_hands_gains_over_at_the_next_cycle_and_loses_no_record():
+    """Drains between replayed chunks: a second replay with the taken changes repeats it."""
+    params = PlantParams()
+    x0 = initial_state(params, 0.1)
+    cfg = miac_config('realtime')
+    miac, ident = MiacCore(cfg), IdentifierCore(identifier_config())
+    loop = AttachedLoop(params, miac, ident, x0=x0, priority=None, drain_period_ns=10 * T_NS)
+    rows, taken = [], {}
+    for _ in range(N // 10):
+        loop.runner.replay(10, drain=False)
+        drained = loop.drain()
+        rows.append(drained.records)
+    out = np.concatenate(rows)
+    np.testing.assert_array_equal(out['k'], np.arange(N))          # no record lost
+    assert ident.pairer.n_pairs == N                                 # every sample learnt
+    assert miac.counters()['cycles'] == N and miac.source == 'adapted'
+    first = np.flatnonzero(np.diff(out['gains_id']) != 0) + 1
+    assert len(first) > 10 and np.all(first % 10 == 0)              # at a drain boundary
+    for k in first:
+        taken[int(k)] = loop.designs[int(out['gains_id'][k])].design
+    again = RealtimeRunner(params, seed=0, x0=x0, generator=reference_generator(cfg),
+                           gains=safe_design(cfg), priority=None)
+    ref = again.replay(N, changes=taken)
+    np.testing.assert_array_equal(ref['command'], out['command'])
+    np.testing.assert_array_equal(ref['position'], out['position'])
+    summary = loop.summary()
+    assert summary['late_commands'] == 0 and summary['sample'] == N
+    assert loop.health.level()[0] == 0
+
+
+def test_attached_loop_refuses_what_it_cannot_run():
+    params = PlantParams()
+    with pytest.raises(ValueError, match='sync must be realtime'):
+        AttachedLoop(params, MiacCore(miac_config('lockstep')), priority=None)
+    with pytest.raises(ValueError, match="MIAC's sample_time"):
+        AttachedLoop(params, MiacCore({**miac_config('realtime'), 'sample_time': 0.002}),
+                     priority=None)
+    with pytest.raises(ValueError, match="identifier's sample_time"):
+        AttachedLoop(params, MiacCore(miac_config('realtime')),
+                     IdentifierCore({**identifier_config(), 'sample_time': 0.002}),
+                     priority=None)
+
+
+def test_attached_loop_counts_late_wakes_and_skipped_samples():
+    params = PlantParams()
+    loop = AttachedLoop(params, MiacCore(miac_config('realtime')), priority=None,
+                        drain_period_ns=10 * T_NS)
+    late = np.zeros(100, np.int64)
+    late[50] = 3 * T_NS + 200_000      # 3.2 periods late: 3 samples skipped
+    loop.runner.replay(100, fake_late=late, drain=False)
+    rows = loop.drain().records
+    assert rows.size == 100 and rows['k'][-1] == 102
+    s = loop.summary()
+    assert (s['late_commands'], s['skipped_samples'], s['sample']) == (1, 3, 103)
+    assert loop.health.late_fraction == 1 / 1000
+    assert loop.health.skipped_fraction == 3 / 1000
+    assert s['latency_max_us'] >= 3200.0
+    assert s['latency_p50_us'] < 1000.0
+
+
+# ------------------------------------------------------------------------ composed, ROS
+def _ask(node, service_type, name, request, ros, timeout=10.0):
+    client = node.create_client(service_type, name)
+    assert ros.spin_until(client.service_is_ready, 10.0), name
+    started = time.monotonic()
+    future = client.call_async(request)
+    assert ros.spin_until(future.done, timeout), name
+    return future.result(), time.monotonic() - started
+
+
+@pytest.mark.slow
+def test_composed_realtime_layout_adapts_publishes_every_record_and_answers(ros):
+    from servo_ident.nodes.identifier import Identifier
+    from servo_ident.nodes.miac import Miac
+    from servo_ident.nodes.plant import Plant
+    from std_msgs.msg import Float64MultiArray
+    from sensor_msgs.msg import JointState
+
+    args = ['--ros-args', '--params-file', str(ROOT / 'config' / 'realtime.yaml')]
+    plant = ros.add(Plant, cli_args=args)
+    ident = ros.add(Identifier, cli_args=args)
+    miac = ros.add(Miac, cli_args=args)
+    plant.compose([plant, ident, miac])
+    probe = ros.probe()
+    batches, joints = [], []
+    probe.create_subscription(Float64MultiArray, '/servo/loop/records',
+                              lambda m: batches.append(np.array(m.data).reshape(
+                                  m.layout.dim[0].size, m.layout.dim[1].size)), 50)
+    probe.create_subscription(JointState, '/servo/joint_states',
+                              lambda m: joints.append(m.header.stamp), 2000)
+    safe = miac.core.design
+    ros.spin_for(2.0)
+    assert plant.attached.loop.running
+    assert miac.core.design is not safe and miac.core.source == 'adapted'
+    latencies = []
+    for node_name in ('/miac', '/plant'):
+        response, seconds = _ask(probe, GetParameters, f'{node_name}/get_parameters',
+                                 GetParameters.Request(names=['diagnostics_period']), ros)
+        assert response.values[0].double_value == 0.5
+        latencies.append(seconds)
+    request = SetParameters.Request(parameters=[
+        Parameter('mass', value=150.0).to_parameter_msg()])
+    response, seconds = _ask(probe, SetParameters, '/plant/set_parameters', request, ros)
+    assert response.results[0].successful, response.results[0].reason
+    latencies.append(seconds)
+    request = SetParameters.Request(parameters=[
+        Parameter('reference_amplitude', value=0.01).to_parameter_msg()])
+    response, seconds = _ask(probe, SetParameters, '/miac/set_parameters', request, ros)
+    assert not response.results[0].successful
+    assert 'compiled loop' in response.results[0].reason
+    latencies.append(seconds)
+    print(f'parameter service round trips [ms]: {[round(s * 1e3, 1) for s in latencies]}')
+    assert max(latencies) < 2.0
+    ros.spin_until(lambda: plant.attached.loop.runner.params.mass == 150.0, 1.0)
+    assert plant.attached.loop.runner.params.mass == 150.0
+    ros.spin_for(0.3)
+    table = np.concatenate(batches)
+    ks, flags = table[:, 0].astype(np.int64), table[:, 13].astype(np.int64)
+    assert ks.size > 1000 and ks[0] == 0
+    # every record reaches the batch topic: a gap in k is only ever a sample the loop
+    # skipped (late policy), flagged on the record after it and counted by the loop
+    gap = np.diff(ks) - 1
+    assert np.all(gap >= 0)
+    np.testing.assert_array_equal(gap > 0, (flags[1:] & rt.FLAG_SKIPPED) != 0)
+    assert gap.sum() <= plant.attached.loop.runner.counters['skipped']
+    # publish_decimation 1: every sample on /servo/joint_states, once the probe matched
+    stamps = np.array([t.sec * 1_000_000_000 + t.nanosec for t in joints])
+    assert stamps.size > 500
+    np.testing.assert_array_equal(np.diff(stamps), T_NS)
+    summary = plant.attached.summary()
+    assert summary['overflow'] == 0 and summary['torn'] == 0
+    plant.close()
+    assert not plant.attached.loop.running
