@@ -49,4 +49,6 @@ identifier:
     diagnostics_period: 0.5   # seconds of sample time between /diagnostics messages
     state_file: ''            # JSON estimator state, restored at start-up; '' = off
     state_save_period: 10.0   # wall seconds between saves (0 = only at shutdown)
+    publish_decimation: 1     # attached to the plant's compiled loop: /servo/ident/* for every
+                              # n-th update (the MIAC there takes every estimate directly)
     record: ''                # rosbag2 directory of theta, lambda, error; '' = off

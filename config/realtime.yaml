@@ -22,6 +22,7 @@ identifier:
     order: 3
     method: awrls
     sample_time: 0.001
+    publish_decimation: 10      # /servo/ident/* at 100 Hz (the MIAC here takes every estimate)
 miac:
   ros__parameters:
     sync: realtime              # the compiled loop runs in real time

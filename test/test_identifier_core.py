@@ -320,7 +320,8 @@ def test_defaults_match_the_shipped_yaml():
     shipped = yaml.safe_load((root / 'config' / 'identifier.yaml').read_text())
     params = shipped['identifier']['ros__parameters']
     params['p0'] = float(params['p0'])    # PyYAML reads 1.0e6 as a string (YAML 1.1)
-    assert {k: v for k, v in params.items() if k != 'record'} == DEFAULTS
+    node_only = ('record', 'publish_decimation')   # the node's, not the core's
+    assert {k: v for k, v in params.items() if k not in node_only} == DEFAULTS
 
 
 def test_the_core_imports_no_ros():

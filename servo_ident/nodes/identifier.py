@@ -127,10 +127,15 @@ SPECS = (
     Spec('diagnostics_period', 0.5, 'Seconds of sample time between /diagnostics messages '
          '(and refreshes of excitation and white_fraction on /servo/ident/model).',
          0.001, 3600.0),
+    Spec('publish_decimation', 1, "Attached to the plant's compiled loop (its records feed "
+         'the core): publish /servo/ident/model, theta, lambda and error for every n-th '
+         'update (the MIAC in that process takes every estimate directly).', 1, 1_000_000),
     recording.record_spec('theta, lambda, error and /diagnostics'),
 )
+#: Parameters of the node alone (the core does not know them).
+NODE_ONLY = frozenset(('record', 'publish_decimation'))
 
-assert {s.name for s in SPECS} - {'record'} == set(DEFAULTS), 'SPECS and the core disagree'
+assert {s.name for s in SPECS} - NODE_ONLY == set(DEFAULTS), 'SPECS and the core disagree'
 assert all(s.default == DEFAULTS[s.name] for s in SPECS if s.name in DEFAULTS)
 
 
@@ -160,6 +165,7 @@ class Identifier(Node):
         logger = self.get_logger()
         log = {'info': logger.info, 'warning': logger.warning, 'error': logger.error}
         self._core = IdentifierCore(_core_config(cfg), log=lambda level, text: log[level](text))
+        self._n_loop_steps = 0   # updates made on the compiled loop's records
         self._core.restore()  # `enabled` wins over the saved flag (IdentifierCore.restore)
         self._theta_msg = Float64MultiArray()
         self._model_msg = JointState()
@@ -271,7 +277,12 @@ class Identifier(Node):
         self._subs = []
 
     def publish_steps(self, steps: list) -> None:
-        """Publish updates the core made on records of the compiled loop (and reports)."""
+        """Publish every ``publish_decimation``-th update made on the loop's records."""
+        n = self._cfg['publish_decimation']
+        if n > 1:
+            first = -self._n_loop_steps % n
+            self._n_loop_steps += len(steps)
+            steps = steps[first::n]
         self._publish(steps)
 
     def _publish(self, steps: list) -> None:
