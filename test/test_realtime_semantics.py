@@ -26,12 +26,11 @@ config/realtime.yaml.
 import math
 import time
 
+from conftest import ROOT
 import numpy as np
 import pytest
-from rclpy.parameter import Parameter
 from rcl_interfaces.srv import GetParameters, SetParameters
-import yaml
-
+from rclpy.parameter import Parameter
 from servo_ident.loop import realtime as rt
 from servo_ident.loop.attached import AttachedLoop
 from servo_ident.loop.identifier import DEFAULTS, IdentifierCore
@@ -40,8 +39,7 @@ from servo_ident.loop.miac import MiacCore, reference_generator, safe_design
 from servo_ident.loop.rig import SimulatedRig
 from servo_ident.loop.runner import RealtimeRunner
 from servo_ident.plant import initial_state, PlantParams
-
-from conftest import ROOT
+import yaml
 
 T_NS = 1_000_000
 N = 1600
@@ -268,11 +266,30 @@ def test_composed_realtime_layout_adapts_publishes_every_record_and_answers(ros)
     assert np.all(gap >= 0)
     np.testing.assert_array_equal(gap > 0, (flags[1:] & rt.FLAG_SKIPPED) != 0)
     assert gap.sum() <= plant.attached.loop.runner.counters['skipped']
-    # publish_decimation 1: every sample on /servo/joint_states, once the probe matched
+    # publish_decimation 1: every record on /servo/joint_states too, once the probe matched
     stamps = np.array([t.sec * 1_000_000_000 + t.nanosec for t in joints])
-    assert stamps.size > 500
-    np.testing.assert_array_equal(np.diff(stamps), T_NS)
+    joint_k = (stamps - plant.attached.loop.stamp_origin_ns) // T_NS
+    assert joint_k.size > 500
+    np.testing.assert_array_equal(joint_k, ks[(ks >= joint_k[0]) & (ks <= joint_k[-1])])
     summary = plant.attached.summary()
     assert summary['overflow'] == 0 and summary['torn'] == 0
     plant.close()
     assert not plant.attached.loop.running
+
+
+def test_latency_histogram_percentiles_are_those_of_the_samples():
+    from servo_ident.loop.latency import LatencyHistogram
+    rng = np.random.default_rng(7)
+    ns = rng.integers(0, 3_000_000, 5000)
+    ns[17] = 250_000_000              # beyond the width: last bin, the max kept exactly
+    h = LatencyHistogram()
+    h.add(ns[:10])
+    for v in ns[10:20]:
+        h.add(int(v))
+    h.add(ns[20:])
+    us = ns // 1000
+    for q in (1.0, 50.0, 99.0, 99.9):
+        assert h.percentiles(q)[0] == np.percentile(us, q, method='inverted_cdf')
+    assert h.figures()['latency_max_us'] == 250_000.0
+    assert h.fraction_above(1000.0) == np.mean(us >= 1000)
+    assert math.isnan(LatencyHistogram().percentiles(50.0)[0])

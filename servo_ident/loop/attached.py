@@ -44,7 +44,8 @@ records: a record flagged late (the loop woke more than one period after the dea
 counts late, a gap in ``k`` counts its samples skipped; the same thresholds as the Python
 loop. The command latency of a sample is ``wake_ns + compute_ns`` (the loop reads the sample
 after its wake-up and writes the command at the end of the cycle); its distribution goes
-into a 1 us histogram (:meth:`AttachedLoop.summary`: p50 / p99 / max).
+into a :class:`~servo_ident.loop.latency.LatencyHistogram` (:meth:`AttachedLoop.summary`:
+p50 / p99 / max).
 
 Time: stamps are ``stamp_origin_ns + k T`` (the caller's clock at sample 0, e.g. ROS time;
 the loop's own deadlines are on CLOCK_MONOTONIC); the cores see those stamps.
@@ -52,20 +53,18 @@ the loop's own deadlines are on CLOCK_MONOTONIC); the cores see those stamps.
 
 from dataclasses import dataclass
 import math
-from typing import Any, Dict, List, Mapping, Optional, Tuple
+from typing import Any, Dict, List, Mapping, Optional
 
 import numpy as np
 
 from servo_ident.control.design import Design
 from servo_ident.loop import realtime as rt
 from servo_ident.loop.identifier import IdentifierCore, Step
+from servo_ident.loop.latency import LatencyHistogram
 from servo_ident.loop.miac import MiacCore, reference_generator
 from servo_ident.loop.runner import RealtimeRunner
 from servo_ident.loop.scheduler import HealthMonitor, HealthThresholds
 from servo_ident.plant.params import PlantParams
-
-#: Width of the latency histogram [us]; longer latencies count in the last bin (and max).
-HISTOGRAM_US = 100_000
 
 
 @dataclass(frozen=True)
@@ -125,7 +124,8 @@ class AttachedLoop:
                  identifier: Optional[IdentifierCore] = None, *, seed: int = 0, x0=None,
                  thresholds: HealthThresholds = HealthThresholds(),
                  drain_period_ns: int = 10_000_000, overrun_skip: bool = True,
-                 redesign_every: int = 1, priority: Optional[int] = 80, ring_capacity: int = 1 << 16) -> None:
+                 redesign_every: int = 1, priority: Optional[int] = 80,
+                 ring_capacity: int = 1 << 16) -> None:
         problem = attach_problem(params, miac.config,
                                  identifier.config if identifier is not None else None)
         if problem:
@@ -152,8 +152,7 @@ class AttachedLoop:
         self._sent = miac.design
         self.stamp_origin_ns = 0
         self._last_k = -1
-        self._histogram = np.zeros(HISTOGRAM_US + 1, dtype=np.int64)
-        self.latency_max_ns = 0
+        self.latency = LatencyHistogram()
         self.n_records = 0
         self.last_record: Optional[np.void] = None
 
@@ -231,36 +230,22 @@ class AttachedLoop:
                 health.record_skipped(gap)
             health.record(is_late)
         self._last_k = int(ks[-1])
-        latency = rows['wake_ns'] + rows['compute_ns']
-        self.latency_max_ns = max(self.latency_max_ns, int(latency.max()))
-        us = np.clip(latency // 1000, 0, HISTOGRAM_US)
-        self._histogram += np.bincount(us, minlength=HISTOGRAM_US + 1)
+        self.latency.add(rows['wake_ns'] + rows['compute_ns'])
         self.n_records += rows.size
         self.last_record = rows[-1]
 
     # -- figures --------------------------------------------------------------------------
 
-    def latency_percentiles(self, *qs: float) -> Tuple[float, ...]:
-        """Return the latency percentiles ``qs`` (0-100) [us] of every record so far."""
-        n = int(self._histogram.sum())
-        if n == 0:
-            return tuple(math.nan for _ in qs)
-        cum = np.cumsum(self._histogram)
-        return tuple(float(np.searchsorted(cum, max(1, math.ceil(q / 100.0 * n))))
-                     for q in qs)
-
     def summary(self) -> Dict[str, Any]:
         """Return the run's figures: samples, late, skipped, latency [us], scheduler."""
         c = self.runner.counters
-        p50, p99 = self.latency_percentiles(50.0, 99.0)
         samples = c['next_k']
         return {'loop': 'compiled', 'rate_hz': 1e9 / self.period_ns, 'sample': samples,
                 'cycles': c['cycles'], 'late_commands': c['late'],
                 'skipped_samples': c['skipped'],
                 'late_fraction': c['late'] / samples if samples else 0.0,
                 'overflow': c['overflow'], 'torn': c['torn'], 'records': self.n_records,
-                'latency_p50_us': p50, 'latency_p99_us': p99,
-                'latency_max_us': self.latency_max_ns * 1e-3, 'gains_id': c['gains_id'],
+                **self.latency.figures(), 'gains_id': c['gains_id'],
                 'gains_taken_k': c['taken_k'], 'scheduler': c['scheduler']}
 
 

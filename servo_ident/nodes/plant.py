@@ -35,6 +35,7 @@ Lockstep starts once a joint-state subscriber and a command publisher are presen
 ``lockstep_wait``).
 """
 
+import json
 import math
 import time
 from typing import Any, Dict, Mapping, Optional
@@ -48,6 +49,7 @@ from sensor_msgs.msg import FluidPressure, JointState
 
 from servo_ident import recording
 from servo_ident.loop import scheduler as sch
+from servo_ident.loop.latency import LatencyHistogram
 from servo_ident.loop.rig import RigSample, SimulatedRig
 from servo_ident.nodes import common
 from servo_ident.nodes.plant_config import (change_plant, config_problem, HEALTH,
@@ -86,6 +88,10 @@ class Plant(Node):
         self._started = False
         self._next_diag_k = 0
         self._diag_wall = time.monotonic()
+        self._closed = False
+        self.latency = LatencyHistogram()   # realtime: sample deadline -> its command
+        self._awaiting_ns: Optional[int] = None  # deadline of the sample last published
+        self._cpu_start: Optional[float] = None
 
         qos = common.SAMPLE_QOS
         self._recorder = recording.open_for(self, cfg['record'])
@@ -221,7 +227,11 @@ class Plant(Node):
             return
         if abs(u) > 1.0:
             self.n_saturated += 1
-        tick = self._sched.command(u, self._now())
+        now = self._now()
+        if self._awaiting_ns is not None:   # the first command since the sample went out
+            self.latency.add(now - self._awaiting_ns)
+            self._awaiting_ns = None
+        tick = self._sched.command(u, now)
         if tick is not None:  # lockstep: the command for the awaited sample
             self._apply(tick)
             self._publish_sample()
@@ -230,8 +240,10 @@ class Plant(Node):
         if not self._started:  # sample 0 is the first wake-up, not the construction
             self._started = True
             self._sched.start_at(self._now(), self.get_clock().now().nanoseconds)
+            self._cpu_start = time.process_time()
         for tick in self._sched.due(self._now()):
             self._publish_readings(self._rig.read(), common.ns_to_stamp(tick.stamp_ns))
+            self._awaiting_ns = self._sched.deadline_ns(tick.k)
             # the readings go out before the integration: they are the sample instant's,
             # and the controller's time to answer starts now
             self._apply(tick)
@@ -321,14 +333,35 @@ class Plant(Node):
             'supply_pressure': last.true_supply if last else p.supply_pressure,
             'mass': p.mass, 'load_force': p.load_force,
         }
+        if not self._lockstep:
+            fields.update(self.latency.figures())
         status = common.diagnostic_status('plant: test stand', 'servo_ident_plant', level,
                                           message, fields)
         self._pub_diag.publish(DiagnosticArray(header=self._joint_msg.header, status=[status]))
 
+    def summary(self) -> Optional[Dict[str, Any]]:
+        """Return the realtime run's figures (README "Real time"), None before it started."""
+        if self._attached is not None:
+            return self._attached.summary()
+        if self._lockstep or self._cpu_start is None:
+            return None
+        s = self._sched
+        out = {'loop': 'python', 'rate_hz': 1.0 / self.stand.params.sample_time,
+               'sample': s.k, 'commands': s.n_commands, 'late_commands': s.n_late,
+               'skipped_samples': s.n_skipped,
+               'late_fraction': s.n_late / s.k if s.k else 0.0, **self.latency.figures(),
+               'process_cpu_s': time.process_time() - self._cpu_start}
+        out['cpu_us_per_sample'] = out['process_cpu_s'] * 1e6 / s.k if s.k else math.nan
+        return out
+
     def close(self) -> None:
         """Stop the compiled loop, close the bag (called by common.run, the test harness)."""
         if self._attached is not None:
-            self._attached.close()
+            self._attached.close()   # it prints the loop summary
+        elif self._cpu_start is not None and not self._closed:
+            # stdout, not the logger: the context may be gone already (Ctrl-C)
+            print('loop summary: ' + json.dumps(self.summary()), flush=True)
+        self._closed = True
         recorder, self._recorder = self._recorder, None
         if recorder is not None:
             recorder.close()
