@@ -13,178 +13,116 @@
 # limitations under the License.
 
 """
-Real-time loop benchmark (issue 6 item 1): the plant in ``realtime`` mode closed by the MIAC.
+Real-time benchmark: the layouts as the README starts them, each beside cyclictest.
 
-Run: ``.venv/bin/python bench/bench_realtime.py [--seconds 60] [--rates 1000,500,250]
-[--layouts processes,composed,one,echo,echo_one] [--costs S] [--profile S] [--figure PNG]``.
+Run: ``.venv/bin/python bench/bench_realtime.py [--seconds 60] [--repeat 3]
+[--layouts composed,processes,echo] [--rate HZ] [--json FILE]``.
 
-For each sample rate and layout, the plant runs in this process (config/demo.yaml, ``mode
-realtime``, ``sample_time`` = 1 / rate, the identifier's and the MIAC's too) on the
-EventsExecutor, timed by :class:`TimedPlant`: the perf_counter instant just before each joint
-state is published and the instant each command arrives. Layouts:
+Layouts (each a fresh ROS domain, LOCALHOST discovery, the nodes as subprocesses):
 
-- ``processes``: identifier and MIAC as two processes over DDS (a fresh domain, LOCALHOST);
-- ``composed``: identifier and MIAC in one process (``compose``), over DDS to this one;
-- ``one``: all three nodes in this process, on the one executor;
-- ``echo`` / ``echo_one``: the floor. :class:`Echo` (a node that answers each joint state at
-  once with a P law: same topics, types, QoS and executor, no other work) in the MIAC's
-  place, as a process / in this process: what is left is DDS and rclpy.
+- ``composed``: ``python -m servo_ident.nodes.compose plant identifier miac --ros-args
+  --params-file config/realtime.yaml``: the plant's compiled loop with the MIAC's PID in
+  it, the identifier and the redesign beside it (1 kHz);
+- ``processes``: the three executables, ``plant``, ``identifier`` and ``miac`` with
+  config/{plant,identifier,miac}.yaml, at the processes' default rate (config/plant.yaml's
+  ``sample_time``; ``--rate`` sets it for all three);
+- ``echo``: the DDS floor of ``processes``: the plant with config/plant.yaml and, in the
+  MIAC's place, a process that answers each joint state at once with a P law (same topics,
+  types and QoS, no other work).
 
-Command i answers sample k(i): the latest sample it can answer such that k(i) - i never
-decreases (the n-th command answers the n-th joint state the MIAC saw; a dropped joint
-state shifts the rest by one), which is exact without drops and a lower bound with them.
+The figures are the plant's own (README "Real time"): ``late_fraction`` = late commands /
+samples over the measured window, from two of the plant's /diagnostics (``sample``,
+``late_commands``; the compiled loop counts a wake-up more than a period late and, beside
+it, the skipped samples); ``p50_us``, ``p99_us``, ``max_us`` = the command latency (the
+sample's deadline to its command: the compiled loop's wake-up lateness plus the cycle's
+computing time; the Python loop's first command after the sample went out) over the whole
+run, from the ``loop summary`` JSON line the plant prints at exit;
+``cpu_us_per_sample`` = CPU time of all the layout's processes over the window (/proc) per
+sample. Beside every row, in the same window, ``cyclictest -m -p 90 -i <period_us> -D <s>
+-q -h`` times the machine's floor at the row's period: its row has the same keys
+(``late_fraction``: wake-ups at least one period late).
 
-Reported: command latency (publish -> command received) p50 / p99 / max [us], the fraction
-of samples whose command arrived after the next sample was due (``late``: latency > T_s;
-the plant's own count of samples without a fresh command is ``plant_late``), the loop
-rate achieved (samples / wall s), samples skipped to catch up (``resync``) and the CPU
-time per sample of each process (all threads: this one with the plant, then the
-identifier and the MIAC, or the echo), from /proc. ``--profile S`` runs the one-process
-layout at the first rate under cProfile for S seconds and prints the top functions by own
-time; ``--costs S`` times each node callback there instead (perf_counter), which distorts
-far less. ``--figure`` draws the latency distributions (CCDF) per layout and rate.
+Do not take figures from a loaded machine: the lead runs the 60 s x 3 runs.
 """
 
 import argparse
-import cProfile
+import json
+import math
 import os
-import pstats
+from pathlib import Path
+import re
+import signal
 import subprocess
 import sys
+import threading
 import time
+from typing import Dict, List, Optional
 
-import numpy as np
-import rclpy
-from rclpy.context import Context
-from rclpy.logging import LoggingSeverity
-from rclpy.node import Node
-from sensor_msgs.msg import JointState
-
-from servo_ident import demo
-from servo_ident.demo import runners
-from servo_ident.nodes import common
-from servo_ident.nodes.identifier import Identifier
-from servo_ident.nodes.miac import Miac
-from servo_ident.nodes.plant import Plant
-from std_msgs.msg import Float64
-import yaml
-
-PARAMS = str(demo.DEFAULT_PARAMS)
-WARM_UP = 2.0    # wall s after the first command before the measured window opens
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / 'config'
+WARM_UP = 3.0        # wall s after the layout is up before the window opens
+START_TIMEOUT = 90.0
 
 
-class TimedPlant(Plant):
-    """The plant node, with the instant of every joint-state publish and command arrival."""
-
-    def __init__(self, **kwargs) -> None:
-        self.published = []
-        self.received = []
-        super().__init__(**kwargs)
-
-    def _publish_readings(self, meas, stamp) -> None:
-        self.published.append(time.perf_counter_ns())
-        super()._publish_readings(meas, stamp)
-
-    def _on_command(self, msg) -> None:
-        self.received.append(time.perf_counter_ns())
-        super()._on_command(msg)
-
-
-#: Callbacks timed by ``--costs`` (perf_counter around each call; cProfile's own overhead
-#: is larger than most of them), by node class.
-TIMED = {Identifier: ('_on_sample', '_publish_step', '_publish_report'),
-         Miac: ('_on_joint', '_cycle', '_on_model', '_publish_diagnostics'),
-         TimedPlant: ('_on_tick', '_apply', '_publish_diagnostics')}
-
-
-def time_callbacks() -> dict:
-    """Wrap the :data:`TIMED` methods to record their wall cost [ns]; return the records."""
-    costs = {}
-
-    def timed(method, record):
-        def call(self, *args):
-            start = time.perf_counter_ns()
-            result = method(self, *args)
-            record.append(time.perf_counter_ns() - start)
-            return result
-        return call
-    for cls, names in TIMED.items():
-        for name in names:
-            record = costs.setdefault(f'{cls.__name__.replace("Timed", "")}.{name}', [])
-            setattr(cls, name, timed(getattr(cls, name), record))
-    return costs
-
-
-#: Extra MIAC parameters (``--miac name=value``), e.g. ``tuning=manual`` to take the
-#: per-cycle redesign out of the loop.
-MIAC_EXTRA = {}
-
-
-def overrides(sample_time: float, node: str = '') -> dict:
-    """Return the parameter overrides of a node at ``sample_time``."""
-    extra = MIAC_EXTRA if node == 'miac' else {}
-    return {'sample_time': sample_time, 'use_sim_time': False, **extra}
-
-
-class Echo(Node):
-    """
-    The floor of the loop: answer every joint state at once with a P law, no other work.
-
-    The same message types, topics and QoS as the MIAC, on the same executor: what is left of
-    the latency with this node in the MIAC's place is DDS and rclpy.
-    """
-
-    def __init__(self, **kwargs) -> None:
-        super().__init__('echo', **kwargs)
-        self._msg = Float64()
-        self._pub = self.create_publisher(Float64, '/servo/command', common.SAMPLE_QOS)
-        self.create_subscription(JointState, '/servo/joint_states', self._on_joint,
-                                 common.SAMPLE_QOS)
-
-    def _on_joint(self, msg: JointState) -> None:
-        self._msg.data = max(-1.0, min(1.0, -10.0 * msg.position[0]))
-        self._pub.publish(self._msg)
-
-
+# ------------------------------------------------------------------------ the echo node
 def echo_main() -> int:
-    """Run :class:`Echo` as a process (``--echo-node``) until SIGINT."""
-    return common.run(Echo, sys.argv[:1], executor_factory=common.executor_factory('events'))
+    """Answer every /servo/joint_states with a P law on /servo/command until SIGINT."""
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from servo_ident.nodes import common
+    from std_msgs.msg import Float64
+
+    class Echo(Node):
+        executable = 'echo'
+
+        def __init__(self, **kwargs) -> None:
+            super().__init__('echo', **kwargs)
+            self._msg = Float64()
+            self._pub = self.create_publisher(Float64, '/servo/command', common.SAMPLE_QOS)
+            self.create_subscription(JointState, '/servo/joint_states', self._on_joint,
+                                     common.SAMPLE_QOS)
+
+        def _on_joint(self, msg: JointState) -> None:
+            self._msg.data = max(-1.0, min(1.0, -10.0 * (msg.position[0] - 0.1)))
+            self._pub.publish(self._msg)
+
+    return common.run(Echo, sys.argv[:1])
 
 
-#: The layouts whose nodes run as processes (the others run in this one), and those processes.
-PROCESS_NODES = {'processes': ('identifier', 'miac'), 'composed': ('compose',),
-                 'echo': ('echo',)}
+# ------------------------------------------------------------------------ processes
+def commands(layout: str, rate: Optional[float]) -> Dict[str, List[str]]:
+    """Return the processes of ``layout`` by name, as the README starts them."""
+    py = [sys.executable, '-m']
+    if layout == 'composed':
+        return {'compose': py + ['servo_ident.nodes.compose', 'plant', 'identifier', 'miac',
+                                 '--ros-args', '--params-file',
+                                 str(CONFIG / 'realtime.yaml')]}
+    extra = []
+    if rate is not None:
+        ts = 1.0 / rate
+        extra = ['-p', f'sample_time:={ts!r}']
+    plant = py + ['servo_ident.nodes.plant', '--ros-args', '--params-file',
+                  str(CONFIG / 'plant.yaml')] + extra
+    if rate is not None:   # keep the RK4 substep at 0.1 ms
+        plant += ['-p', f'substeps:={max(10, int(round(10 * (1.0 / rate) / 1e-3)))}']
+    if layout == 'echo':
+        return {'plant': plant, 'echo': [sys.executable, str(Path(__file__).resolve()),
+                                         '--echo-node']}
+    return {'plant': plant,
+            'identifier': py + ['servo_ident.nodes.identifier', '--ros-args',
+                                '--params-file', str(CONFIG / 'identifier.yaml')] + extra,
+            'miac': py + ['servo_ident.nodes.miac', '--ros-args', '--params-file',
+                          str(CONFIG / 'miac.yaml')] + extra}
 
 
-def start_processes(layout: str, domain: int, sample_time: float, log_dir: str) -> list:
-    """Start the nodes of ``layout`` as processes on ``domain``."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    procs = []
-    for name in PROCESS_NODES[layout]:
-        if name == 'echo':
-            args = [sys.executable, os.path.abspath(__file__), '--echo-node']
-        else:
-            # compose: identifier + miac in one process (-p overrides apply to both)
-            args = [sys.executable, '-m', f'servo_ident.nodes.{name}', '--ros-args',
-                    '--params-file', PARAMS]
-            for k, v in overrides(sample_time, 'miac' if name == 'compose' else name).items():
-                args += ['-p', f'{k}:={str(v).lower() if isinstance(v, bool) else v}']
-        with open(os.path.join(log_dir, f'realtime_{name}.log'), 'w') as log:
-            procs.append(subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT))
-    return procs
-
-
-def stop(procs) -> None:
-    """SIGINT the processes and wait for them."""
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(2)
-    for p in procs:
-        try:
-            p.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+def layout_rate(layout: str, rate: Optional[float]) -> float:
+    """Return the sample rate [Hz] ``layout`` runs at."""
+    import yaml
+    name = 'realtime' if layout == 'composed' else 'plant'
+    if rate is not None and layout != 'composed':
+        return rate
+    cfg = yaml.safe_load((CONFIG / f'{name}.yaml').read_text())['plant']['ros__parameters']
+    return 1.0 / float(cfg.get('sample_time', 0.001))
 
 
 def cpu_seconds(pid: int) -> float:
@@ -194,185 +132,192 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-def latencies(plant: TimedPlant, since_ns: int):
-    """Return the command latencies [us] of the samples published after ``since_ns``."""
-    pub = np.array(plant.published, dtype=np.int64)
-    rec = np.array(plant.received, dtype=np.int64)
-    if rec.size == 0:
-        return np.array([]), 0
-    # command i answers sample k(i) <= the newest sample published before it arrived; a
-    # sample the MIAC never saw (a full queue) makes k(i) - i grow, it never shrinks: the
-    # largest such assignment is the suffix minimum of newest - i (a lower bound on latency)
-    newest = np.searchsorted(pub, rec) - 1
-    k = np.arange(rec.size) + np.minimum.accumulate((newest - np.arange(rec.size))[::-1])[::-1]
-    k = k[k >= 0]
-    lat = (rec[-k.size:] - pub[k]) * 1e-3
-    keep = pub[k] >= since_ns
-    missing = int(np.sum(pub >= since_ns)) - int(np.sum(keep))   # never answered
-    return lat[keep], missing
+class Diagnostics:
+    """The plant's /diagnostics, watched from this process on the layout's domain."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from diagnostic_msgs.msg import DiagnosticArray
+        self._rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node('bench_realtime', context=self.context)
+        self.latest: Optional[dict] = None
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def _on_diag(self, msg) -> None:
+        for status in msg.status:
+            if status.name == 'plant: test stand':
+                self.latest = {kv.key: kv.value for kv in status.values}
+
+    def spin(self, seconds: float) -> None:
+        """Spin for ``seconds`` wall seconds."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def fresh(self, timeout: float = 5.0) -> Optional[dict]:
+        """Return the next plant status that arrives (None after ``timeout``)."""
+        self.latest = None
+        end = time.monotonic() + timeout
+        while self.latest is None and time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.05)
+        return self.latest
+
+    def close(self) -> None:
+        """Shut the executor, the node and the context down."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
 
 
-def run(layout: str, rate: float, seconds: float, domain: int, log_dir: str,
-        profile: bool = False) -> dict:
-    """Run one layout at one rate; return its figures."""
-    ts = 1.0 / rate
-    remote = layout in PROCESS_NODES
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST' if remote else 'OFF'
-    context = Context()
-    rclpy.init(context=context, domain_id=domain)
-    executor = runners._executor(context)
-    for name in ('plant', 'identifier', 'miac'):
-        rclpy.logging.get_logger(name).set_level(LoggingSeverity.WARN)
-    cli = ['--ros-args', '--params-file', PARAMS]
-    nodes, procs = [], []
+# ------------------------------------------------------------------------ cyclictest
+def cyclictest(period_us: int, seconds: float, out: dict) -> None:
+    """Run cyclictest at ``period_us`` for ``seconds``; put its row's figures in ``out``."""
+    hist_us = max(10 * period_us, 1000)
+    cmd = ['cyclictest', '-m', '-p', '90', '-i', str(period_us), '-D', f'{int(seconds)}',
+           '-q', '-h', str(hist_us)]
     try:
-        if remote:
-            procs = start_processes(layout, domain, ts, log_dir)
-        elif layout == 'echo_one':
-            nodes.append(Echo(context=context))
-        else:
-            nodes.append(Identifier(context=context, cli_args=cli,
-                                    parameter_overrides=runners._parameters(overrides(ts))))
-            nodes.append(Miac(context=context, cli_args=cli,
-                              parameter_overrides=runners._parameters(overrides(ts, 'miac'))))
-        plant = TimedPlant(context=context, cli_args=cli, parameter_overrides=runners._parameters(
-            {'mode': 'realtime', 'sample_time': ts, 'publish_pressures': False,
-             'substeps': max(10, int(round(10 * ts / 1e-3)))}))
-        nodes.append(plant)
-        for node in nodes:
-            executor.add_node(node)
-        common.freeze_start_up_objects()
-        end = time.monotonic() + 60.0
-        while not plant.received:
-            executor.spin_once(timeout_sec=0.01)
-            if time.monotonic() > end or any(p.poll() is not None for p in procs):
-                raise RuntimeError(f'{layout} at {rate:g} Hz: no command (see {log_dir})')
-        end = time.monotonic() + WARM_UP
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.01)
-        k0, late0, resync0 = plant.stand.k, plant.n_late, plant.n_resync
-        pids = [os.getpid()] + [p.pid for p in procs]
-        cpu0 = [cpu_seconds(pid) for pid in pids]
-        since = time.perf_counter_ns()
-        profiler = cProfile.Profile() if profile else None
-        if profiler:
-            profiler.enable()
-        started = time.monotonic()
-        end = started + seconds
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.01)
-        wall = time.monotonic() - started
-        cpu = [cpu_seconds(pid) - c for pid, c in zip(pids, cpu0)]
-        if profiler:
-            profiler.disable()
-        samples = plant.stand.k - k0
-        lat, missing = latencies(plant, since)
-        p50, p99 = np.percentile(lat, [50, 99]) if lat.size else (np.nan, np.nan)
-        late = int(np.sum(lat > ts * 1e6)) + missing
-        return {'layout': layout, 'rate': rate, 'samples': samples, 'wall': wall,
-                'loop_rate': samples / wall, 'p50': p50, 'p99': p99,
-                'max': float(lat.max()) if lat.size else np.nan,
-                'late': late / max(samples, 1), 'plant_late': (plant.n_late - late0)
-                / max(samples, 1), 'resync': plant.n_resync - resync0, 'lat': lat,
-                'cpu': [1e6 * c / max(samples, 1) for c in cpu],
-                'profile': profiler}
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 30)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        out['error'] = str(exc)
+        return
+    bins, total, maximum, overflows = {}, 0, math.nan, 0
+    for line in proc.stdout.splitlines():
+        m = re.match(r'^(\d{6}) (\d+)', line)
+        if m:
+            bins[int(m.group(1))] = int(m.group(2))
+        elif line.startswith('# Total:'):
+            total = int(line.split()[-1])
+        elif line.startswith('# Max Latencies:'):
+            maximum = float(line.split()[-1])
+        elif line.startswith('# Histogram Overflows:'):
+            overflows = int(line.split()[-1])
+    if not total:
+        out['error'] = (proc.stderr or proc.stdout).strip()[-300:]
+        return
+    cum, p50, p99 = 0, math.nan, math.nan
+    for us in sorted(bins):
+        cum += bins[us]
+        if math.isnan(p50) and cum >= 0.5 * total:
+            p50 = float(us)
+        if math.isnan(p99) and cum >= 0.99 * total:
+            p99 = float(us)
+    late = sum(n for us, n in bins.items() if us >= period_us) + overflows
+    out.update({'late_fraction': late / total, 'p50_us': p50, 'p99_us': p99,
+                'max_us': maximum, 'cpu_us_per_sample': None, 'samples': total})
+
+
+# ------------------------------------------------------------------------ one run
+def run(layout: str, seconds: float, rate: Optional[float], domain: int,
+        log_dir: Path) -> List[dict]:
+    """Run ``layout`` once beside cyclictest; return its row and the cyclictest row."""
+    hz = layout_rate(layout, rate)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    procs: Dict[str, subprocess.Popen] = {}
+    logs: Dict[str, Path] = {}
+    diag = None
+    try:
+        for name, cmd in commands(layout, rate).items():
+            logs[name] = log_dir / f'realtime_{layout}_{name}.log'
+            with open(logs[name], 'w') as log:
+                procs[name] = subprocess.Popen(cmd, env=env, stdout=log,
+                                               stderr=subprocess.STDOUT, cwd=str(ROOT))
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        diag = Diagnostics(domain)
+        end = time.monotonic() + START_TIMEOUT
+        first = None
+        while first is None or int(first.get('commands', 0)) == 0:
+            if time.monotonic() > end or any(p.poll() is not None for p in procs.values()):
+                raise RuntimeError(f'{layout}: the loop did not start (see {log_dir})')
+            first = diag.fresh(1.0)
+        diag.spin(WARM_UP)
+        before = diag.fresh()
+        cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+        floor: dict = {}
+        timer = threading.Thread(target=cyclictest,
+                                 args=(int(round(1e6 / hz)), seconds, floor))
+        timer.start()
+        diag.spin(seconds)
+        after = diag.fresh()
+        cpu = sum(cpu_seconds(p.pid) - cpu0[n] for n, p in procs.items())
+        timer.join()
     finally:
-        stop(procs)
-        for node in nodes:
-            executor.remove_node(node)
-        executor.shutdown()
-        common.destroy(*nodes)
-        context.try_shutdown()
-
-
-HEADER = (f'{"layout":10s}{"rate Hz":>8s}{"loop Hz":>9s}{"p50 us":>9s}{"p99 us":>9s}'
-          f'{"max us":>10s}{"late %":>9s}{"plant %":>9s}{"resync":>8s}  CPU us/sample')
+        if diag is not None:
+            diag.close()
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs.values():
+            try:
+                p.wait(timeout=20.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    plant_log = logs['compose' if layout == 'composed' else 'plant'].read_text()
+    summary = {}
+    for line in plant_log.splitlines():
+        if line.startswith('loop summary: '):
+            summary = json.loads(line[len('loop summary: '):])
+    samples = int(after['sample']) - int(before['sample'])
+    late = int(after['late_commands']) - int(before['late_commands'])
+    skipped = int(after['skipped_samples']) - int(before['skipped_samples'])
+    row = {'layout': layout, 'rate_hz': hz, 'late_fraction': late / max(samples, 1),
+           'p50_us': summary.get('latency_p50_us'), 'p99_us': summary.get('latency_p99_us'),
+           'max_us': summary.get('latency_max_us'),
+           'cpu_us_per_sample': 1e6 * cpu / max(samples, 1), 'samples': samples,
+           'skipped': skipped, 'scheduler': after.get('scheduler', 'SCHED_OTHER (timer)')}
+    floor_row = {'layout': f'cyclictest ({layout})', 'rate_hz': hz, **floor}
+    return [row, floor_row]
 
 
 def line(r: dict) -> str:
     """Return one table row."""
-    return (f'{r["layout"]:10s}{r["rate"]:8.0f}{r["loop_rate"]:9.1f}{r["p50"]:9.0f}'
-            f'{r["p99"]:9.0f}{r["max"]:10.0f}{100 * r["late"]:9.3f}{100 * r["plant_late"]:9.3f}'
-            f'{r["resync"]:8d}  ' + ' + '.join(f'{c:.0f}' for c in r['cpu']))
+    def num(key, scale=1.0, fmt='9.0f'):
+        v = r.get(key)
+        return f'{v * scale:{fmt}}' if isinstance(v, (int, float)) else f'{"-":>9s}'
+    return (f'{r["layout"]:24s}{r["rate_hz"]:8.0f}{num("late_fraction", 100, "9.3f")}'
+            f'{num("p50_us")}{num("p99_us")}{num("max_us", 1, "10.0f")}'
+            f'{num("cpu_us_per_sample")}  {r.get("scheduler", r.get("error", ""))}')
 
 
-def figure(results, path: str) -> None:
-    """Draw the latency CCDFs, one line per layout and rate."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for r in results:
-        lat = np.sort(r['lat'])
-        if lat.size:
-            ccdf = 1.0 - np.arange(lat.size) / lat.size
-            line_ = ax.loglog(lat, ccdf, label=f'{r["layout"]} {r["rate"]:g} Hz')[0]
-            ax.axvline(1e6 / r['rate'], color=line_.get_color(), ls=':', lw=0.8)
-    ax.axhline(1e-3, color='k', lw=0.8, ls='--')
-    ax.set_xlabel('command latency: plant publish -> command received [us]')
-    ax.set_ylabel('fraction of samples with a larger latency')
-    ax.set_title('realtime loop (dotted: the sample period; dashed: 0.1 %)')
-    ax.grid(True, which='both', alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+HEADER = (f'{"layout":24s}{"rate Hz":>8s}{"late %":>9s}{"p50 us":>9s}{"p99 us":>9s}'
+          f'{"max us":>10s}{"CPU us/S":>9s}  scheduler')
 
 
 def main() -> int:
-    """Run the grid and print the table."""
+    """Run the layouts ``--repeat`` times and print (and write) the rows."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
     parser.add_argument('--seconds', type=float, default=60.0, help='measured wall s per run')
-    parser.add_argument('--rates', default='1000,500,250', help='sample rates [Hz]')
-    parser.add_argument('--layouts', default='processes,composed,one,echo,echo_one')
-    parser.add_argument('--profile', type=float, default=0.0, metavar='S',
-                        help='profile the one-process layout at the first rate for S s')
-    parser.add_argument('--costs', type=float, default=0.0, metavar='S',
-                        help='time the callbacks of the one-process layout at the first rate '
-                        'for S s (per-call cost table)')
-    parser.add_argument('--miac', action='append', default=[], metavar='NAME=VALUE',
-                        help='an extra MIAC parameter (YAML value), e.g. tuning=manual')
-    parser.add_argument('--figure', metavar='PNG')
+    parser.add_argument('--repeat', type=int, default=1, help='runs per layout')
+    parser.add_argument('--layouts', default='composed,processes,echo')
+    parser.add_argument('--rate', type=float, default=None,
+                        help='sample rate [Hz] of processes and echo (default: '
+                        'config/plant.yaml)')
+    parser.add_argument('--json', metavar='FILE', help='write the rows as a JSON list')
     parser.add_argument('--log-dir', default='/tmp')
     parser.add_argument('--echo-node', action='store_true', help=argparse.SUPPRESS)
     opts = parser.parse_args()
     if opts.echo_node:
         return echo_main()
-    rates = [float(r) for r in opts.rates.split(',')]
-    for item in opts.miac:
-        name, _, value = item.partition('=')
-        MIAC_EXTRA[name] = yaml.safe_load(value)
+    rows = []
     domain = 50 + os.getpid() % 40
-    results = []
     print(HEADER, flush=True)
-    for rate in rates:
+    for i in range(opts.repeat):
         for layout in opts.layouts.split(','):
-            r = run(layout, rate, opts.seconds, domain, opts.log_dir)
-            results.append(r)
-            print(line(r), flush=True)
-    for layout in opts.layouts.split(','):
-        ok = [r['rate'] for r in results if r['late'] <= 1e-3 and r['layout'] == layout]
-        print(f'highest rate with <= 0.1 % late commands ({layout}): '
-              f'{max(ok) if ok else "none"} Hz')
-    if opts.figure:
-        figure(results, opts.figure)
-        print(f'figure: {opts.figure}')
-    if opts.costs:
-        costs = time_callbacks()
-        r = run('one', rates[0], opts.costs, domain, opts.log_dir)
-        print(f'\ncallback costs, one process at {rates[0]:g} Hz ({r["samples"]} samples) [us]')
-        print(f'{"callback":26s}{"calls":>8s}{"mean":>8s}{"p50":>8s}{"p99":>8s}'
-              f'{"per sample":>12s}')
-        steps = max(len(costs['Plant._step']), 1)
-        for name, record in costs.items():
-            v = np.array(record, dtype=float) * 1e-3
-            if v.size:
-                print(f'{name:26s}{v.size:8d}{v.mean():8.0f}{np.median(v):8.0f}'
-                      f'{np.percentile(v, 99):8.0f}{v.sum() / steps:12.0f}')
-    if opts.profile:
-        r = run('one', rates[0], opts.profile, domain, opts.log_dir, profile=True)
-        print(line(r))
-        stats = pstats.Stats(r['profile']).sort_stats('tottime')
-        stats.print_stats(25)
+            domain = domain % 200 + 1
+            for r in run(layout, opts.seconds, opts.rate, domain, Path(opts.log_dir)):
+                r['repeat'] = i
+                rows.append(r)
+                print(line(r), flush=True)
+    if opts.json:
+        Path(opts.json).write_text(json.dumps(rows, indent=1) + '\n')
+        print(f'rows: {opts.json}')
     return 0
 
 
