@@ -43,7 +43,8 @@ identifier:
     u_field: position         # position | velocity | effort
     y_joint: piston           # joint of y in /servo/joint_states ('' = first entry)
     y_field: position         # position | velocity | effort
-    sample_time: 0.001        # sample period of the stamps [s]; 0 = no gap detection
+    sample_time: 0.004        # sample period of the stamps [s] (the plant's, 250 Hz); 0 = no gap
+                              # detection
     buffer: 50                # reorder window in sample periods (how late a sample may be)
     # --- outputs and persistence -------------------------------------------------------
     diagnostics_period: 0.5   # seconds of sample time between /diagnostics messages

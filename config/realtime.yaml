@@ -2,8 +2,8 @@
 # compiled loop running the MIAC's PID law at absolute deadlines.
 #   ros2 run servo_ident compose plant identifier miac --ros-args \
 #       --params-file config/realtime.yaml
-# Every parameter not set here has its default of config/{plant,identifier,miac}.yaml (same
-# names, same meaning). Sample -> PID step -> command happens in the loop thread; every
+# Every parameter not set here has its declared default (`ros2 param describe`; the values of
+# config/{plant,identifier,miac}.yaml but their 250 Hz sample_time). Sample -> PID step -> command happens in the loop thread; every
 # drain_period the plant takes the loop's records, the identifier learns from each of them,
 # the MIAC's supervisor redesigns on the newest estimate (every redesign_decimation-th
 # sample), and the new gains reach the loop at its next cycle.
@@ -12,6 +12,7 @@ plant:
     mode: realtime
     loop: compiled              # the compiled loop, with the MIAC attached
     sample_time: 0.001          # 1 kHz
+    substeps: 10                # RK4 step 0.1 ms
     drain_period: 0.01          # records taken (identifier, redesign, topics) every 10 ms
     publish_decimation: 1       # every sample on /servo/joint_states and applied_command
     rt_priority: 80             # SCHED_FIFO 80 for the loop thread when permitted

@@ -42,6 +42,9 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = str(ROOT / 'config' / 'plant.yaml')
+#: config/plant.yaml runs the processes layout at 250 Hz; the tests run the stand's 1 kHz
+STAND_RATE = {'sample_time': 0.001, 'substeps': 10}
+PROCESSES_RATE = {'sample_time': 0.004, 'substeps': 40}
 TS_NS = 1_000_000
 DEEP = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -55,6 +58,7 @@ class Rig:
 
     def __init__(self, ros, policy=None, **overrides):
         self.ros = ros
+        overrides = {**STAND_RATE, **overrides}   # the stand's 1 kHz, not the file's 250 Hz
         self.node = ros.add(Plant, cli_args=['--ros-args', '--params-file', CONFIG],
                             parameter_overrides=[Parameter(k, value=v)
                                                  for k, v in overrides.items()])
@@ -338,8 +342,9 @@ def test_every_parameter_is_described_with_a_range_and_in_the_yaml(ros):
     for spec in SPECS:
         desc = rig.node.describe_parameter(spec.name)
         assert desc.description, spec.name
-        assert shipped[spec.name] == pytest.approx(spec.default) or shipped[spec.name] == (
-            spec.default), spec.name
+        default = PROCESSES_RATE.get(spec.name, spec.default)
+        assert shipped[spec.name] == pytest.approx(default) or shipped[spec.name] == (
+            default), spec.name
         if isinstance(spec.default, float):
             assert desc.floating_point_range, spec.name
         elif isinstance(spec.default, int) and not isinstance(spec.default, bool):

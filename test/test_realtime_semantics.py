@@ -47,12 +47,14 @@ CHANGE_K = 900          # the plant change: mass 100 -> 250 kg, supply 10 -> 6 M
 CHANGE = {'mass': 250.0, 'supply_pressure': 6e6}
 
 
-def shipped(name: str, node: str) -> dict:
-    """Return a node's section of ``config/<name>.yaml`` (YAML 1.1 '1.0e6' as a float)."""
-    cfg = yaml.safe_load((ROOT / 'config' / f'{name}.yaml').read_text())[node]
-    cfg = cfg['ros__parameters']
+def shipped(node: str) -> dict:
+    """Return ``config/<node>.yaml`` under ``config/realtime.yaml``'s section of the node."""
+    cfg = {}
+    for name in (node, 'realtime'):
+        text = (ROOT / 'config' / f'{name}.yaml').read_text()
+        cfg.update(yaml.safe_load(text)[node]['ros__parameters'])
     for k, v in cfg.items():
-        if isinstance(v, str):
+        if isinstance(v, str):      # YAML 1.1 reads '1.0e6' as a string
             try:
                 cfg[k] = float(v)
             except ValueError:
@@ -61,12 +63,11 @@ def shipped(name: str, node: str) -> dict:
 
 
 def miac_config(sync: str) -> dict:
-    return {**shipped('miac', 'miac'), 'sync': sync}
+    return {**shipped('miac'), 'sync': sync}
 
 
 def identifier_config() -> dict:
-    cfg = shipped('identifier', 'identifier')
-    return {k: v for k, v in cfg.items() if k in DEFAULTS}
+    return {k: v for k, v in shipped('identifier').items() if k in DEFAULTS}
 
 
 def test_replay_with_the_lockstep_gain_changes_is_bit_identical():
@@ -266,11 +267,11 @@ def test_composed_realtime_layout_adapts_publishes_every_record_and_answers(ros)
     assert np.all(gap >= 0)
     np.testing.assert_array_equal(gap > 0, (flags[1:] & rt.FLAG_SKIPPED) != 0)
     assert gap.sum() <= plant.attached.loop.runner.counters['skipped']
-    # publish_decimation 1: every record on /servo/joint_states too, once the probe matched
+    # /servo/joint_states (publish_decimation 1) carries the same samples, on their stamps;
+    # a subscriber slower than its depth of 50 loses some there, not on the batch topic
     stamps = np.array([t.sec * 1_000_000_000 + t.nanosec for t in joints])
-    joint_k = (stamps - plant.attached.loop.stamp_origin_ns) // T_NS
-    assert joint_k.size > 500
-    np.testing.assert_array_equal(joint_k, ks[(ks >= joint_k[0]) & (ks <= joint_k[-1])])
+    joint_k = (stamps - plant.attached.loop.stamp_origin_ns) / T_NS
+    assert joint_k.size > 100 and np.all(np.isin(joint_k, ks))
     summary = plant.attached.summary()
     assert summary['overflow'] == 0 and summary['torn'] == 0
     plant.close()
