@@ -99,6 +99,7 @@ class Rig:
 
     def __init__(self, ros, **overrides):
         self.ros = ros
+        overrides.setdefault('sample_time', 0.001)   # the stand's 1 kHz (the file: 250 Hz)
         self.node = ros.add(Identifier, cli_args=['--ros-args', '--params-file', CONFIG],
                             parameter_overrides=[Parameter(k, value=v)
                                                  for k, v in overrides.items()])
@@ -687,6 +688,8 @@ def test_against_the_plant_in_lockstep_order_3_predicts_better_than_order_2(ros)
     plant = ros.add(Plant, cli_args=['--ros-args', '--params-file',
                                      str(ROOT / 'config' / 'plant.yaml')],
                     parameter_overrides=[Parameter('mode', value='lockstep'),
+                                         Parameter('sample_time', value=0.001),
+                                         Parameter('substeps', value=10),
                                          Parameter('seed', value=1),
                                          Parameter('lockstep_timeout', value=5.0),
                                          Parameter('publish_pressures', value=False)])
@@ -694,6 +697,7 @@ def test_against_the_plant_in_lockstep_order_3_predicts_better_than_order_2(ros)
     # from dominating the a-parameters (with p0 = 1e6 RLS stays well above the batch error)
     ident = ros.add(Identifier, cli_args=['--ros-args', '--params-file', CONFIG],
                     parameter_overrides=[Parameter('use_sim_time', value=True),
+                                         Parameter('sample_time', value=0.001),
                                          Parameter('method', value='rls'),
                                          Parameter('p0', value=1e10),
                                          Parameter('orders', value=[2, 3]),
