@@ -326,7 +326,7 @@ def test_killing_the_miac_process_centres_the_valve_within_the_command_timeout(
         processes, mode, domain):
     command_timeout, lockstep_timeout = 0.1, 0.03
     run = processes(domain)
-    run.start('miac', 'dither:=none', params_file=MIAC_CONFIG)
+    run.start('miac', 'dither:=none', 'sample_time:=0.001', params_file=MIAC_CONFIG)
     run.start('plant', f'mode:={mode}', f'command_timeout:={command_timeout}',
               f'lockstep_timeout:={lockstep_timeout}', 'diagnostics_period:=0.05',
               'publish_pressures:=false')
@@ -396,7 +396,7 @@ def test_identifier_killed_and_restarted_with_state_file_resumes_the_estimate(
                        for st in arr.status) > 0
         n_diag = len(run.diag)
         run.start('identifier', f'state_file:={path}', 'state_save_period:=0.2',
-                  params_file=IDENTIFIER_CONFIG)
+                  'sample_time:=0.001', params_file=IDENTIFIER_CONFIG)
         assert run.spin_until(lambda: pub_y.get_subscription_count() >= 1 and heard())
         run.ros.spin_for(0.5)   # our publishers matched on the node's side too
 
@@ -440,7 +440,7 @@ def test_identifier_killed_and_restarted_with_state_file_resumes_the_estimate(
 def test_two_runs_on_two_domains_do_not_see_each_other(processes):
     runs = [processes(44), processes(45)]
     for run in runs:
-        run.start('miac', 'dither:=none', params_file=MIAC_CONFIG)
+        run.start('miac', 'dither:=none', 'sample_time:=0.001', params_file=MIAC_CONFIG)
         run.start('plant', 'mode:=lockstep', 'publish_pressures:=false',
                   'lockstep_timeout:=5.0', 'diagnostics_period:=0.1')
 

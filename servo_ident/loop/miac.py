@@ -41,6 +41,10 @@ manual, nothing waits: the estimate only feeds the reported radius). Before the 
 is due (sample ``first_model_sample``) no estimate is used, however early one arrives, so
 the run does not depend on message timing.
 
+A loop that runs this PID law itself (the plant's compiled loop, :mod:`.attached`) calls
+:meth:`MiacCore.redesign_after` instead of :meth:`MiacCore.step`: the same counting and
+redesign, without the PID step.
+
 Time inside the core is the sample stamp; the wall clock is read only to measure the cost
 of a cycle, which changes no output.
 """
@@ -569,7 +573,7 @@ class MiacCore:
     def redesign_after(self, stamp_ns: int, saturated: bool = False,
                        redesign: bool = True, overrun: bool = True) -> Design:
         """
-        Run the second half of :meth:`step` for a command computed elsewhere; return the design.
+        Run the redesign half of :meth:`step` for a command computed elsewhere (the design).
 
         For a loop that runs this core's PID law itself (the compiled loop,
         :mod:`servo_ident.loop.attached`): the sample ``stamp_ns`` has had its command, so
@@ -577,8 +581,9 @@ class MiacCore:
         ``redesign`` is false, the supervisor runs on the newest estimate offered, exactly
         as :meth:`step` does after its command in ``realtime`` sync. A redesign left out
         because of an ``overrun`` is counted as in :meth:`step`; one left out by a
-        decimation (``overrun`` false) is not. The returned design is the one for the next command; this
-        core's PID executor is not stepped. Realtime sync only (ValueError otherwise).
+        decimation (``overrun`` false) is not. The returned design is the one for the next
+        command; this core's PID executor is not stepped. Realtime sync only (ValueError
+        otherwise).
         """
         if self.lockstep:
             raise ValueError('redesign_after runs the realtime redesign; this core is lockstep')

@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""
+r"""
 Several servo_ident nodes in one process: the rclpy counterpart of a component container.
 
     ros2 run servo_ident compose identifier miac --ros-args --params-file config/demo.yaml
@@ -21,9 +21,13 @@ The named nodes (default ``identifier miac``; any of ``plant identifier miac``, 
 once) are built in this process and spun by one executor; each reads its own section of the
 params file, and ``-p`` overrides apply to all of them. Topics, parameters, services and
 /diagnostics are exactly those of the separate executables. What it saves is the process
-boundary: bench/bench_realtime.py (1 kHz, three runs of 20 s) measured the identifier and
-the MIAC using 0.90 ms of CPU per sample composed against 1.22 ms as two processes, p50
-latency 0.48-0.58 ms against 0.81-0.92 ms and 21-31 % late commands against 40-46 %.
+boundary. With the plant's ``loop: compiled`` it is the 1 kHz layout::
+
+    ros2 run servo_ident compose plant identifier miac --ros-args \
+        --params-file config/realtime.yaml
+
+where the plant's compiled loop runs the MIAC's PID law and the identifier and the redesign
+run beside it (:mod:`servo_ident.nodes.attached`, README "Real time").
 """
 
 import sys

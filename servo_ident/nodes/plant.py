@@ -33,6 +33,13 @@ sensor-data QoS), ``/clock`` (lockstep) and ``/diagnostics`` (OK / WARN: watchdo
 ``diagnostics_period`` and at least once a wall second; lockstep ones on sample time only.
 Lockstep starts once a joint-state subscriber and a command publisher are present (or after
 ``lockstep_wait``).
+
+``loop: compiled`` (realtime, config/realtime.yaml): no timer per sample and no
+``/servo/command``: composed with the MIAC (:meth:`Plant.compose`), the plant runs the
+compiled loop with the MIAC's PID law in it (:mod:`servo_ident.nodes.attached`), publishes
+the same topics from its records (plus ``/servo/loop/records``; not the pressures) and the
+same /diagnostics fields. At exit a realtime plant prints ``loop summary: {json}``
+(:meth:`Plant.summary`: samples, late, skipped, command latency p50/p99/max, CPU).
 """
 
 import json
