@@ -203,6 +203,19 @@ def test_attached_loop_counts_late_wakes_and_skipped_samples():
 
 
 # ------------------------------------------------------------------------ composed, ROS
+@pytest.mark.parametrize('text, words', [
+    ('loop: compiled', ["loop compiled runs the MIAC's PID law", 'compose plant identifier']),
+    ('loop: compiled\n    mode: lockstep', ['mode must be realtime']),
+])
+def test_a_compiled_plant_without_its_miac_is_one_line_and_exit_2(tmp_path, text, words):
+    from rosutil import assert_one_line_error, start_with_params_file
+    proc = start_with_params_file('plant', 'plant:\n  ros__parameters:\n    ' + text + '\n',
+                                  tmp_path)
+    lines = proc.stderr.strip().splitlines()
+    proc.stderr = lines[-1] if lines and '[INFO]' not in lines[-1] else proc.stderr
+    assert_one_line_error(proc, 'plant', words)
+
+
 def _ask(node, service_type, name, request, ros, timeout=10.0):
     client = node.create_client(service_type, name)
     assert ros.spin_until(client.service_is_ready, 10.0), name

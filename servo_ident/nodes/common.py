@@ -265,7 +265,8 @@ def _run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Seque
                     where = f'{getattr(node_class, "executable", node_class.__name__)}: '
                 nodes.append(node_class())
             for node in nodes:   # e.g. the plant's compiled loop takes the MIAC in
-                where = f'{getattr(node, "executable", type(node).__name__)}: '
+                if len(nodes) > 1:
+                    where = f'{getattr(node, "executable", type(node).__name__)}: '
                 compose = getattr(node, 'compose', None)
                 if callable(compose):
                     compose(nodes)
