@@ -96,4 +96,3 @@ def run_lockstep(rig: Rig, identifier: IdentifierCore, miac: MiacCore, n_samples
                           np.array(applied, dtype=float), np.array(est_k, dtype=np.int64),
                           np.array(thetas, dtype=float).reshape(len(thetas), n_par),
                           np.array(lams, dtype=float), np.array(errors, dtype=float), labels)
-

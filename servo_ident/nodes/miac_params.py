@@ -63,7 +63,7 @@ SPECS = (
          'ki, kd.', choices=TUNINGS),
     Spec('rule', 'pole_placement', 'Tuning rule (tuning.md).', choices=tuple(RULES)),
     common.TypedArraySpec('model_theta', [], 'tuning = model: the model [a1..a_na, b1..b_nb] '
-                           'the rule is applied to once; empty = none.', check=_numbers),
+                          'the rule is applied to once; empty = none.', check=_numbers),
     Spec('na', 3, 'Number of a coefficients of the identified model (model_theta; the '
          "adaptive loop follows the structure of the identifier's estimates).", 1, 20,
          read_only=True),
@@ -96,7 +96,7 @@ SPECS = (
          -10.0, 10.0),
     Spec('reference_frequency', 0.5, 'Sine / square frequency [Hz].', 1e-4, 500.0),
     common.TypedArraySpec('reference_frequencies', [0.2, 0.5, 1.0], 'Multisine lines [Hz].',
-                           check=_frequencies),
+                          check=_frequencies),
     Spec('reference_start', 0.0, 'Step instant [s] after the first sample.', 0.0, 1e6),
     Spec('open_loop_offset', 0.0, 'open_loop: excitation offset (normalised command).',
          -1.0, 1.0),
