@@ -307,3 +307,31 @@ def test_latency_histogram_percentiles_are_those_of_the_samples():
     assert h.figures()['latency_max_us'] == 250_000.0
     assert h.fraction_above(1000.0) == np.mean(us >= 1000)
     assert math.isnan(LatencyHistogram().percentiles(50.0)[0])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('settle', [0.0, 2.0])
+def test_ctrl_c_stops_the_composed_loop_cleanly_with_its_summary(tmp_path, settle):
+    """As the README starts it; Ctrl-C right at the start or with the loop running."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from rosutil import interrupt_when_ready
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='OFF', PYTHONUNBUFFERED='1')
+    proc = subprocess.Popen([sys.executable, '-m', 'servo_ident.nodes.compose', 'plant',
+                             'identifier', 'miac', '--ros-args', '--params-file',
+                             str(ROOT / 'config' / 'realtime.yaml')],
+                            stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                            env=env, cwd=str(tmp_path))
+    out, err = interrupt_when_ready(proc, proc.stderr, lambda ln: 'compiled loop at' in ln,
+                                    settle=settle, timeout=120.0)
+    assert proc.returncode == 0, out + err
+    assert 'Traceback' not in out + err and '[FATAL]' not in out + err, out + err
+    summaries = [json.loads(ln.split('loop summary: ', 1)[1]) for ln in out.splitlines()
+                 if ln.startswith('loop summary: ')]
+    assert len(summaries) == 1, out + err
+    s = summaries[0]
+    assert s['loop'] == 'compiled' and s['rate_hz'] == 1000.0 and s['overflow'] == 0
+    if settle:
+        assert s['sample'] > 1000 and s['late_fraction'] < 0.2   # loose: a loaded machine

@@ -101,10 +101,13 @@ class AttachedLayout:
         self._next_diag = time.monotonic()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = plant.create_timer(cfg['drain_period'], self._on_drain, clock=steady)
-        plant.get_logger().info(
-            f'compiled loop at {1.0 / params.sample_time:g} Hz with the MIAC'
-            + (' and the identifier' if identifier is not None else '')
-            + f', drained every {cfg["drain_period"] * 1e3:g} ms')
+
+    def describe(self) -> str:
+        """Return one line on the layout (the plant logs it once it holds the layout)."""
+        cfg = self._plant._cfg
+        return (f'compiled loop at {1.0 / self._period_s:g} Hz with the MIAC'
+                + (' and the identifier' if self._identifier is not None else '')
+                + f', drained every {cfg["drain_period"] * 1e3:g} ms')
 
     # -- parameters -------------------------------------------------------------------------
 

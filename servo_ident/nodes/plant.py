@@ -164,6 +164,8 @@ class Plant(Node):
                              '--params-file config/realtime.yaml')
         from servo_ident.nodes.attached import AttachedLayout
         self._attached = AttachedLayout(self, by_name['miac'], by_name.get('identifier'))
+        # logged once held: a Ctrl-C from here on finds the layout in close()
+        self.get_logger().info(self._attached.describe())
 
     attached = property(lambda self: self._attached,
                         doc='The compiled loop and what runs beside it (None: python loop).')
