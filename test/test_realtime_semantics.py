@@ -230,8 +230,9 @@ def test_composed_realtime_layout_adapts_publishes_every_record_and_answers(ros)
     from servo_ident.nodes.identifier import Identifier
     from servo_ident.nodes.miac import Miac
     from servo_ident.nodes.plant import Plant
-    from std_msgs.msg import Float64MultiArray
+    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
 
     args = ['--ros-args', '--params-file', str(ROOT / 'config' / 'realtime.yaml')]
     plant = ros.add(Plant, cli_args=args)
@@ -245,6 +246,10 @@ def test_composed_realtime_layout_adapts_publishes_every_record_and_answers(ros)
                                   m.layout.dim[0].size, m.layout.dim[1].size)), 50)
     probe.create_subscription(JointState, '/servo/joint_states',
                               lambda m: joints.append(m.header.stamp), 2000)
+    plant_status = []
+    probe.create_subscription(DiagnosticArray, '/diagnostics', lambda m: plant_status.extend(
+        {kv.key: kv.value for kv in s.values} for s in m.status
+        if s.name == 'plant: test stand'), 10)
     safe = miac.core.design
     ros.spin_for(2.0)
     assert plant.attached.loop.running
@@ -287,6 +292,12 @@ def test_composed_realtime_layout_adapts_publishes_every_record_and_answers(ros)
     assert joint_k.size > 100 and np.all(np.isin(joint_k, ks))
     summary = plant.attached.summary()
     assert summary['overflow'] == 0 and summary['torn'] == 0
+    # the plant's /diagnostics keeps the Python loop's counters, from the compiled loop's
+    assert len(plant_status) >= 3
+    last = plant_status[-1]
+    assert last['loop'] == 'compiled' and int(last['sample']) > 1000
+    assert int(last['late_commands']) <= int(last['sample']) // 5
+    assert {'skipped_samples', 'late_fraction', 'latency_p99_us', 'scheduler'} <= set(last)
     plant.close()
     assert not plant.attached.loop.running
 
