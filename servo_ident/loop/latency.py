@@ -41,6 +41,12 @@ class LatencyHistogram:
 
     def add(self, latency_ns) -> None:
         """Add one latency or an array of them [ns] (negative ones count as 0)."""
+        if isinstance(latency_ns, int):     # one command: no numpy on the Python loop's path
+            if latency_ns > self.max_ns:
+                self.max_ns = latency_ns
+            self._bins[min(max(latency_ns // 1000, 0), WIDTH_US)] += 1
+            self.count += 1
+            return
         ns = np.atleast_1d(np.asarray(latency_ns, dtype=np.int64))
         if ns.size == 0:
             return
