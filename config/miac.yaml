@@ -26,7 +26,7 @@ miac:
     first_model_sample: -1      # lockstep: sample of the identifier's first estimate;
                                 # -1 = the regressor length max(na, nb + delay) (read-only)
     model_wait_timeout: 1.0     # lockstep: wall s a sample waits for it (identifier gone)
-    sample_time: 0.001          # T0 of the model and the loop [s] (read-only)
+    sample_time: 0.004          # T0 of the model and the loop [s] (read-only; the plant's)
     u_min: -1.0                 # command limits (valve, normalised = +-10 V)
     u_max: 1.0
     y_joint: piston             # joint of the position in /servo/joint_states
@@ -90,6 +90,10 @@ miac:
     overrun_skip: true          # realtime: skip the redesign of a queued (late) sample
     # --- outputs -----------------------------------------------------------------------------
     publish_state: true         # /servo/miac/state every cycle (the demo records it)
+    publish_decimation: 1       # attached to the plant's compiled loop: command, reference,
+                                # gains and state for every n-th sample (loop/records: all)
+    redesign_decimation: 1      # attached to the compiled loop: redesign for every n-th
+                                # sample (trust_cycles, max_rel_change count redesigns)
     diagnostics_period: 0.5     # [s sample time] between /diagnostics
     cost_window: 1000           # cycles in the cost statistics (median / max us)
     record: ''                  # rosbag2 directory of what the MIAC publishes; '' = off

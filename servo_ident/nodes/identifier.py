@@ -138,11 +138,16 @@ SPECS = (
     Spec('diagnostics_period', 0.5, 'Seconds of sample time between /diagnostics messages '
          '(and refreshes of excitation and white_fraction on /servo/ident/model).',
          0.001, 3600.0),
+    Spec('publish_decimation', 1, "Attached to the plant's compiled loop (its records feed "
+         'the core): publish /servo/ident/model, theta, lambda and error for every n-th '
+         'update (the MIAC in that process takes every estimate directly).', 1, 1_000_000),
     common.spec_from_option(recording.record_option(
         'theta, lambda, error and /diagnostics'), read_only=True),
 )
+#: Parameters of the node alone (the core does not know them).
+NODE_ONLY = frozenset(('record', 'publish_decimation'))
 
-assert {s.name for s in SPECS} - {'record'} == set(DEFAULTS), 'SPECS and the core disagree'
+assert {s.name for s in SPECS} - NODE_ONLY == set(DEFAULTS), 'SPECS and the core disagree'
 assert all(s.default == DEFAULTS[s.name] for s in SPECS if s.name in DEFAULTS)
 
 
@@ -172,6 +177,7 @@ class Identifier(Node):
         logger = self.get_logger()
         log = {'info': logger.info, 'warning': logger.warning, 'error': logger.error}
         self._core = IdentifierCore(core_config(cfg), log=lambda level, text: log[level](text))
+        self._n_loop_steps = 0   # updates made on the compiled loop's records
         self._core.restore()  # `enabled` wins over the saved flag (IdentifierCore.restore)
         self._theta_msg = Float64MultiArray()
         self._model_msg = JointState()
@@ -193,10 +199,13 @@ class Identifier(Node):
                                                common.MONITOR_QOS)
         self._pub_diag = publisher(DiagnosticArray, '/diagnostics', common.DIAGNOSTICS_QOS)
         core = self._core
-        self.create_subscription(JointState, '/servo/applied_command', lambda m: self._on_sample(
-            m, self._u_sel, core.offer_u), common.SAMPLE_QOS)
-        self.create_subscription(JointState, '/servo/joint_states', lambda m: self._on_sample(
-            m, self._y_sel, core.offer_y), common.SAMPLE_QOS)
+        self._subs = [
+            self.create_subscription(JointState, '/servo/applied_command',
+                                     lambda m: self._on_sample(m, self._u_sel, core.offer_u),
+                                     common.SAMPLE_QOS),
+            self.create_subscription(JointState, '/servo/joint_states',
+                                     lambda m: self._on_sample(m, self._y_sel, core.offer_y),
+                                     common.SAMPLE_QOS)]
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -266,6 +275,27 @@ class Identifier(Node):
             self.n_malformed += 1
             return
         self._publish(offer(common.stamp_to_ns(msg.header.stamp), v))
+
+    def attach_loop(self) -> None:
+        """
+        Stop taking samples from topics: the plant's compiled loop feeds the core directly.
+
+        Its drain offers every record's position and applied command to the core (in
+        sample order, :mod:`servo_ident.loop.attached`) and hands the updates to
+        :meth:`publish_steps`. ``u_joint``/``y_joint`` and the fields then have no effect.
+        """
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self._subs = []
+
+    def publish_steps(self, steps: list) -> None:
+        """Publish every ``publish_decimation``-th update made on the loop's records."""
+        n = self._cfg['publish_decimation']
+        if n > 1:
+            first = -self._n_loop_steps % n
+            self._n_loop_steps += len(steps)
+            steps = steps[first::n]
+        self._publish(steps)
 
     def _publish(self, steps: list) -> None:
         """Publish each update of the core, then the reports that fell due on sample time."""

@@ -33,8 +33,16 @@ sensor-data QoS), ``/clock`` (lockstep) and ``/diagnostics`` (OK / WARN: watchdo
 ``diagnostics_period`` and at least once a wall second; lockstep ones on sample time only.
 Lockstep starts once a joint-state subscriber and a command publisher are present (or after
 ``lockstep_wait``).
+
+``loop: compiled`` (realtime, config/realtime.yaml): no timer per sample and no
+``/servo/command``: composed with the MIAC (:meth:`Plant.compose`), the plant runs the
+compiled loop with the MIAC's PID law in it (:mod:`servo_ident.nodes.attached`), publishes
+the same topics from its records (plus ``/servo/loop/records``; not the pressures) and the
+same /diagnostics fields. At exit a realtime plant prints ``loop summary: {json}``
+(:meth:`Plant.summary`: samples, late, skipped, command latency p50/p99/max, CPU).
 """
 
+import json
 import math
 import time
 from typing import Any, Dict, Mapping, Optional
@@ -48,6 +56,7 @@ from sensor_msgs.msg import FluidPressure, JointState
 
 from servo_ident import recording
 from servo_ident.loop import scheduler as sch
+from servo_ident.loop.latency import LatencyHistogram
 from servo_ident.loop.rig import RigSample, SimulatedRig
 from servo_ident.nodes import common
 from servo_ident.nodes.plant_config import (change_plant, config_problem, HEALTH,
@@ -86,6 +95,10 @@ class Plant(Node):
         self._started = False
         self._next_diag_k = 0
         self._diag_wall = time.monotonic()
+        self._closed = False
+        self.latency = LatencyHistogram()   # realtime: sample deadline -> its command
+        self._awaiting_ns: Optional[int] = None  # deadline of the sample last published
+        self._cpu_start: Optional[float] = None
 
         qos = common.SAMPLE_QOS
         self._recorder = recording.open_for(self, cfg['record'])
@@ -102,8 +115,10 @@ class Plant(Node):
                                                    common.DIAGNOSTICS_QOS))
         self._pub_clock = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
                            if self._lockstep else None)
-        self._sub_command = self.create_subscription(Float64, '/servo/command',
-                                                     self._on_command, qos)
+        self._compiled = cfg['loop'] == 'compiled'
+        self._attached = None   # the compiled loop with the MIAC (compose)
+        self._sub_command = None if self._compiled else self.create_subscription(
+            Float64, '/servo/command', self._on_command, qos)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._joint_msg = JointState(name=['piston'], position=[0.0], velocity=[0.0],
                                      effort=[0.0])
@@ -121,6 +136,7 @@ class Plant(Node):
         else:
             self._sched = sch.RealtimeScheduler(ts_ns, self._now(), timeout_ns,
                                                 thresholds(cfg))
+        if not self._lockstep and not self._compiled:
             self.create_timer(params.sample_time, self._on_tick, clock=self._steady)
             self.create_timer(1.0, self._on_wall_second, clock=self._steady)
         self.add_post_set_parameters_callback(self._post_set)
@@ -128,7 +144,31 @@ class Plant(Node):
         self.get_logger().info(
             f'{cfg["mode"]} stand at {1.0 / params.sample_time:g} Hz, {params.substeps} RK4 '
             f'substeps, mass {params.mass:g} kg, load {params.load_force:g} N, supply '
-            f'{params.supply_pressure / 1e5:g} bar; physics ready in {self.jit_seconds:.2f} s')
+            f'{params.supply_pressure / 1e5:g} bar; physics ready in {self.jit_seconds:.2f} s'
+            + ('; compiled loop: waiting for the MIAC (compose)' if self._compiled else ''))
+
+    def compose(self, nodes) -> None:
+        """
+        Attach the MIAC (and the identifier) of ``nodes`` to the compiled loop (``loop``).
+
+        Called by :func:`servo_ident.nodes.common.run_nodes` once every node of the process
+        is built; nothing to do with ``loop`` python. ValueError (one line, exit 2) when the
+        compiled loop has no MIAC to run or the nodes' settings do not fit together.
+        """
+        if not self._compiled or self._attached is not None:
+            return
+        by_name = {getattr(n, 'executable', ''): n for n in nodes}
+        if 'miac' not in by_name:
+            raise ValueError("loop compiled runs the MIAC's PID law inside the plant's loop: "
+                             'start them together, compose plant identifier miac --ros-args '
+                             '--params-file config/realtime.yaml')
+        from servo_ident.nodes.attached import AttachedLayout
+        self._attached = AttachedLayout(self, by_name['miac'], by_name.get('identifier'))
+        # logged once held: a Ctrl-C from here on finds the layout in close()
+        self.get_logger().info(self._attached.describe())
+
+    attached = property(lambda self: self._attached,
+                        doc='The compiled loop and what runs beside it (None: python loop).')
 
     # -- views for tests and benchmarks -------------------------------------------------
 
@@ -158,11 +198,17 @@ class Plant(Node):
     def _cross_check(self, proposed: Mapping[str, Any]) -> Optional[str]:
         if not self._ready:
             return None  # during declaration; the whole set is checked after it
-        return config_problem({**self._cfg, **proposed})
+        problem = config_problem({**self._cfg, **proposed})
+        if problem is None and self._attached is not None:
+            problem = self._attached.plant_problem(proposed)
+        return problem
 
     def _post_set(self, params) -> None:
         changes = {p.name: p.value for p in params if p.name in self._cfg}
         self._cfg.update(changes)
+        if self._attached is not None:
+            self._attached.reconfigure(changes)
+            return
         text = change_plant(self.stand, changes)
         if text:
             self.get_logger().info(f'plant changed at t = {self.stand.t:.4f} s: {text} '
@@ -190,7 +236,11 @@ class Plant(Node):
             return
         if abs(u) > 1.0:
             self.n_saturated += 1
-        tick = self._sched.command(u, self._now())
+        now = self._now()
+        if self._awaiting_ns is not None:   # the first command since the sample went out
+            self.latency.add(now - self._awaiting_ns)
+            self._awaiting_ns = None
+        tick = self._sched.command(u, now)
         if tick is not None:  # lockstep: the command for the awaited sample
             self._apply(tick)
             self._publish_sample()
@@ -199,8 +249,10 @@ class Plant(Node):
         if not self._started:  # sample 0 is the first wake-up, not the construction
             self._started = True
             self._sched.start_at(self._now(), self.get_clock().now().nanoseconds)
+            self._cpu_start = time.process_time()
         for tick in self._sched.due(self._now()):
             self._publish_readings(self._rig.read(), common.ns_to_stamp(tick.stamp_ns))
+            self._awaiting_ns = self._sched.deadline_ns(tick.k)
             # the readings go out before the integration: they are the sample instant's,
             # and the controller's time to answer starts now
             self._apply(tick)
@@ -290,12 +342,35 @@ class Plant(Node):
             'supply_pressure': last.true_supply if last else p.supply_pressure,
             'mass': p.mass, 'load_force': p.load_force,
         }
+        if not self._lockstep:
+            fields.update(self.latency.figures())
         status = common.diagnostic_status('plant: test stand', 'servo_ident_plant', level,
                                           message, fields)
         self._pub_diag.publish(DiagnosticArray(header=self._joint_msg.header, status=[status]))
 
+    def summary(self) -> Optional[Dict[str, Any]]:
+        """Return the realtime run's figures (README "Real time"), None before it started."""
+        if self._attached is not None:
+            return self._attached.summary()
+        if self._lockstep or self._cpu_start is None:
+            return None
+        s = self._sched
+        out = {'loop': 'python', 'rate_hz': 1.0 / self.stand.params.sample_time,
+               'sample': s.k, 'commands': s.n_commands, 'late_commands': s.n_late,
+               'skipped_samples': s.n_skipped,
+               'late_fraction': s.n_late / s.k if s.k else 0.0, **self.latency.figures(),
+               'process_cpu_s': time.process_time() - self._cpu_start}
+        out['cpu_us_per_sample'] = out['process_cpu_s'] * 1e6 / s.k if s.k else math.nan
+        return out
+
     def close(self) -> None:
-        """Close the bag of ``record`` (called by common.run and the test harness)."""
+        """Stop the compiled loop, close the bag (called by common.run, the test harness)."""
+        if self._attached is not None:
+            self._attached.close()   # it prints the loop summary
+        elif self._cpu_start is not None and not self._closed:
+            # stdout, not the logger: the context may be gone already (Ctrl-C)
+            print('loop summary: ' + json.dumps(self.summary()), flush=True)
+        self._closed = True
         recorder, self._recorder = self._recorder, None
         if recorder is not None:
             recorder.close()
