@@ -13,8 +13,9 @@
 # limitations under the License.
 
 """
-Real-time benchmark (``docs/design.md``): the layouts as the README starts them, each beside
-cyclictest.
+Real-time benchmark: the layouts as the README starts them, each beside cyclictest.
+
+(docs/design.md, "The real-time loop".)
 
 Run: ``.venv/bin/python bench/bench_realtime.py [--seconds 60] [--repeat 3]
 [--layouts composed,processes,echo] [--rate HZ] [--json FILE]``.
@@ -43,7 +44,7 @@ sample. Beside every row, in the same window, ``cyclictest -m -p 90 -i <period_u
 -q -h`` times the machine's floor at the row's period: its row has the same keys
 (``late_fraction``: wake-ups at least one period late).
 
-Do not take figures from a loaded machine: the lead runs the 60 s x 3 runs.
+Take figures on a quiet machine: other jobs load the same two cores as the loop.
 """
 
 import argparse
