@@ -309,6 +309,7 @@ def main() -> int:
         return echo_main()
     rows = []
     domain = 50 + os.getpid() % 40
+    Path(opts.log_dir).mkdir(parents=True, exist_ok=True)
     print(HEADER, flush=True)
     for i in range(opts.repeat):
         for layout in opts.layouts.split(','):
