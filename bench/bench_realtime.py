@@ -92,6 +92,10 @@ def echo_main() -> int:
 
 
 # ------------------------------------------------------------------------ processes
+EXECUTOR: List[str] = []
+"""``['--executor', name]`` for the nodes' processes (``--executor``; default: theirs)."""
+
+
 def commands(layout: str, rate: Optional[float]) -> Dict[str, List[str]]:
     """Return the processes of ``layout`` by name, as the README starts them."""
     py = [sys.executable, '-m']
@@ -103,7 +107,7 @@ def commands(layout: str, rate: Optional[float]) -> Dict[str, List[str]]:
     if rate is not None:
         ts = 1.0 / rate
         extra = ['-p', f'sample_time:={ts!r}']
-    plant = py + ['servo_ident.nodes.plant', '--ros-args', '--params-file',
+    plant = py + ['servo_ident.nodes.plant', *EXECUTOR, '--ros-args', '--params-file',
                   str(CONFIG / 'plant.yaml')] + extra
     if rate is not None:   # keep the RK4 substep at 0.1 ms
         plant += ['-p', f'substeps:={max(10, int(round(10 * (1.0 / rate) / 1e-3)))}']
@@ -111,9 +115,9 @@ def commands(layout: str, rate: Optional[float]) -> Dict[str, List[str]]:
         return {'plant': plant, 'echo': [sys.executable, str(Path(__file__).resolve()),
                                          '--echo-node']}
     return {'plant': plant,
-            'identifier': py + ['servo_ident.nodes.identifier', '--ros-args',
+            'identifier': py + ['servo_ident.nodes.identifier', *EXECUTOR, '--ros-args',
                                 '--params-file', str(CONFIG / 'identifier.yaml')] + extra,
-            'miac': py + ['servo_ident.nodes.miac', '--ros-args', '--params-file',
+            'miac': py + ['servo_ident.nodes.miac', *EXECUTOR, '--ros-args', '--params-file',
                           str(CONFIG / 'miac.yaml')] + extra}
 
 
@@ -301,10 +305,14 @@ def main() -> int:
     parser.add_argument('--rate', type=float, default=None,
                         help='sample rate [Hz] of processes and echo (default: '
                         'config/plant.yaml)')
+    parser.add_argument('--executor', choices=('single', 'events'),
+                        help="the processes' executor (default: the nodes' own, single)")
     parser.add_argument('--json', metavar='FILE', help='write the rows as a JSON list')
     parser.add_argument('--log-dir', default='/tmp')
     parser.add_argument('--echo-node', action='store_true', help=argparse.SUPPRESS)
     opts = parser.parse_args()
+    if opts.executor:
+        EXECUTOR[:] = ['--executor', opts.executor]
     if opts.echo_node:
         return echo_main()
     rows = []

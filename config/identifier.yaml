@@ -12,7 +12,7 @@ identifier:
     delay: 0                  # extra input delay d in samples, on top of b1 z^-1 [0, 100]
     # --- estimator ---------------------------------------------------------------------
     method: awrls             # rls | wrls | awrls | kalman | ngrad | window
-    p0: 1.0e6                 # initial covariance P0 = p0 I, > 0 (1e3 .. 1e9 typical);
+    p0: 1.0e+6               # initial covariance P0 = p0 I, > 0 (1e3 .. 1e9 typical);
                               # the MIAC's opt-in trace_max gate (3e6) suits this p0;
                               # rls/wrls on y in metres (tiny per-sample changes on a
                               # 0.1 m offset) need p0 >= 1e8 or the prior biases the a's
@@ -51,7 +51,7 @@ identifier:
     u_field: position         # position | velocity | effort
     y_joint: piston           # joint of y in /servo/joint_states ('' = first entry)
     y_field: position         # position | velocity | effort
-    sample_time: 0.004        # sample period of the stamps [s] (the plant's, 250 Hz); 0 = no gap
+    sample_time: 0.016        # sample period of the stamps [s] (the plant's, 62.5 Hz); 0 = no gap
                               # detection
     buffer: 50                # reorder window in sample periods (how late a sample may be)
     # --- outputs and persistence -------------------------------------------------------

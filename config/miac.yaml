@@ -26,7 +26,7 @@ miac:
     first_model_sample: -1      # lockstep: sample of the identifier's first estimate;
                                 # -1 = the regressor length max(na, nb + delay) (read-only)
     model_wait_timeout: 1.0     # lockstep: wall s a sample waits for it (identifier gone)
-    sample_time: 0.004          # T0 of the model and the loop [s] (read-only; the plant's)
+    sample_time: 0.016          # T0 of the model and the loop [s] (read-only; the plant's)
     u_min: -1.0                 # command limits (valve, normalised = +-10 V)
     u_max: 1.0
     y_joint: piston             # joint of the position in /servo/joint_states

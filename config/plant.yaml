@@ -76,9 +76,9 @@ plant:
     overlap: 0.0                # s0, spool overlap dead band (0 = zero lap) [0, 0.5]
 
     # --- sampled interface (plant.md "Sampled interface", "Integration") -------------------
-    sample_time: 0.004          # T_s [s]: 250 Hz, what the processes layout holds over DDS
+    sample_time: 0.016          # T_s [s]: 62.5 Hz, what the processes layout holds over DDS
                                 # (1 kHz: compose with config/realtime.yaml, README "Real time")
-    substeps: 40                # RK4 substeps per sample (h = T_s / substeps = 0.1 ms);
+    substeps: 160               # RK4 substeps per sample (h = T_s / substeps = 0.1 ms);
                                 # refused when |lambda h| of the stiffest mode > 2.5
     dac_bits: 16                # D/A over +-10 V (command +-1)
     adc_bits: 16                # A/D over +-10 V (transducers)

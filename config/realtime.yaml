@@ -3,7 +3,7 @@
 #   ros2 run servo_ident compose plant identifier miac --ros-args \
 #       --params-file config/realtime.yaml
 # Every parameter not set here has its declared default (`ros2 param describe`; the values of
-# config/{plant,identifier,miac}.yaml but their 250 Hz sample_time). Sample -> PID step -> command happens in the loop thread; every
+# config/{plant,identifier,miac}.yaml but their 62.5 Hz sample_time). Sample -> PID step -> command happens in the loop thread; every
 # drain_period the plant takes the loop's records, the identifier learns from each of them,
 # the MIAC's supervisor redesigns on the newest estimate (every redesign_decimation-th
 # sample), and the new gains reach the loop at its next cycle.

@@ -319,9 +319,8 @@ def test_defaults_match_the_shipped_yaml():
     root = Path(__file__).resolve().parents[1]
     shipped = yaml.safe_load((root / 'config' / 'identifier.yaml').read_text())
     params = shipped['identifier']['ros__parameters']
-    params['p0'] = float(params['p0'])    # PyYAML reads 1.0e6 as a string (YAML 1.1)
     node_only = ('record', 'publish_decimation')   # the node's, not the core's
-    assert params['sample_time'] == 0.004          # the processes layout's 250 Hz
+    assert params['sample_time'] == 0.016          # the processes layout's 62.5 Hz
     params['sample_time'] = DEFAULTS['sample_time']
     assert {k: v for k, v in params.items() if k not in node_only} == DEFAULTS
 

@@ -45,7 +45,7 @@ W_H = 2 * math.pi * 59.0
 def config(**overrides):
     """Return the shipped config/miac.yaml values with ``overrides``."""
     cfg = yaml.safe_load(open(ROOT / 'config' / 'miac.yaml'))['miac']['ros__parameters']
-    cfg.update(sync='realtime', dither='none', sample_time=0.001)  # (the file: 250 Hz)
+    cfg.update(sync='realtime', dither='none', sample_time=0.001)  # (the file: 62.5 Hz)
     cfg.update(overrides)
     return cfg
 

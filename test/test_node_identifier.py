@@ -99,7 +99,7 @@ class Rig:
 
     def __init__(self, ros, **overrides):
         self.ros = ros
-        overrides.setdefault('sample_time', 0.001)   # the stand's 1 kHz (the file: 250 Hz)
+        overrides.setdefault('sample_time', 0.001)   # the stand's 1 kHz (the file: 62.5 Hz)
         self.node = ros.add(Identifier, cli_args=['--ros-args', '--params-file', CONFIG],
                             parameter_overrides=[Parameter(k, value=v)
                                                  for k, v in overrides.items()])

@@ -42,9 +42,9 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = str(ROOT / 'config' / 'plant.yaml')
-#: config/plant.yaml runs the processes layout at 250 Hz; the tests run the stand's 1 kHz
+#: config/plant.yaml runs the processes layout at 62.5 Hz; the tests run the stand's 1 kHz
 STAND_RATE = {'sample_time': 0.001, 'substeps': 10}
-PROCESSES_RATE = {'sample_time': 0.004, 'substeps': 40}
+PROCESSES_RATE = {'sample_time': 0.016, 'substeps': 160}
 TS_NS = 1_000_000
 DEEP = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -58,7 +58,7 @@ class Rig:
 
     def __init__(self, ros, policy=None, **overrides):
         self.ros = ros
-        overrides = {**STAND_RATE, **overrides}   # the stand's 1 kHz, not the file's 250 Hz
+        overrides = {**STAND_RATE, **overrides}   # the stand's 1 kHz, not the file's 62.5 Hz
         self.node = ros.add(Plant, cli_args=['--ros-args', '--params-file', CONFIG],
                             parameter_overrides=[Parameter(k, value=v)
                                                  for k, v in overrides.items()])
