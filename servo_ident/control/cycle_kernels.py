@@ -77,8 +77,8 @@ OUT_SIZE = 128
 
 # Slots of pole_place's configuration ``cfg``.
 (C_NA, C_NB, C_D, C_T0, C_OMEGA, C_RES_ZETA, C_D1, C_D2, C_CF_TOL, C_COND_MAX, C_PID,
- C_MAX_REL) = range(12)
-C_SIZE = 12
+ C_MAX_REL, C_MAX_FRACTION) = range(13)
+C_SIZE = 13
 
 # Slots of ``out``: the candidate and the rate-limited controller are packed like ``cur``,
 # ``[nq, nr, q.., r~..]``, at O_CAND and O_LIMITED.
@@ -609,7 +609,7 @@ def _pole_place(w, cfg, cur, out):
     mq = max(cq, nqq)
     mr = max(cr, nrr)
     max_rel = cfg[C_MAX_REL]
-    alpha = 1.0
+    alpha = cfg[C_MAX_FRACTION]        # the gain filter's step (1: none)
     if not math.isinf(max_rel):
         _delta_norms(cur, 2, cq, mq, w, W_RHS)
         _delta_norms(out, qa, nqq, mq, w, W_RHS + mq)

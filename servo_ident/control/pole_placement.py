@@ -292,7 +292,8 @@ class KernelSetup(NamedTuple):
 
 @lru_cache(maxsize=64)
 def _kernel_setup(na, nb, d, T0, omega, zeta, resonance_zeta, structure, nyquist_zero,
-                  cond_max, common_factor_tol, max_rel_change) -> Optional[KernelSetup]:
+                  cond_max, common_factor_tol, max_rel_change,
+                  max_fraction=1.0) -> Optional[KernelSetup]:
     pid_is_minimal = nb + d - 1 <= 1 and na <= 2
     if not HAVE_NUMBA or na > ck.MAX_NA or nb > ck.MAX_NB or d > ck.MAX_D or nyquist_zero \
             or (structure == 'pid' and not pid_is_minimal):
@@ -306,6 +307,7 @@ def _kernel_setup(na, nb, d, T0, omega, zeta, resonance_zeta, structure, nyquist
     cfg[ck.C_COND_MAX] = cond_max
     cfg[ck.C_PID] = structure == 'pid'
     cfg[ck.C_MAX_REL] = max_rel_change
+    cfg[ck.C_MAX_FRACTION] = max_fraction
     targets = MappingProxyType({'omega': omega, 'zeta': zeta, 'resonance_zeta': resonance_zeta,
                                 'structure': structure, 'nyquist_zero': nyquist_zero})
     pid = structure == 'pid'
@@ -314,19 +316,21 @@ def _kernel_setup(na, nb, d, T0, omega, zeta, resonance_zeta, structure, nyquist
 
 
 def kernel_setup(na: int, nb: int, d: int, T0: float, targets,
-                 max_rel_change: float = math.inf) -> Optional[KernelSetup]:
+                 max_rel_change: float = math.inf,
+                 max_fraction: float = 1.0) -> Optional[KernelSetup]:
     """
     Return the kernel's packing of the rule with ``targets`` (None: not the kernel's case).
 
-    ``max_rel_change`` is the supervisor's rate limit (the kernel also computes the
-    rate-limited step). ValueError for invalid targets, as :func:`pole_placement`.
+    ``max_rel_change`` is the supervisor's rate limit and ``max_fraction`` the gain filter's
+    step (the kernel also computes the limited step: the smaller of the two). ValueError
+    for invalid targets, as :func:`pole_placement`.
     """
     t = checked_targets(**targets)
     if t['poles'] is not None:
         return None
     return _kernel_setup(na, nb, d, float(T0), t['omega'], t['zeta'], t['resonance_zeta'],
                          t['structure'], t['nyquist_zero'], t['cond_max'],
-                         t['common_factor_tol'], float(max_rel_change))
+                         t['common_factor_tol'], float(max_rel_change), float(max_fraction))
 
 
 def kernel_design(setup: KernelSetup, T0: float, out: np.ndarray) -> Design:

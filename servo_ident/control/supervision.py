@@ -243,6 +243,12 @@ def _padded(a: Tuple[float, ...], n: int) -> np.ndarray:
     return out
 
 
+def filter_fraction(config: SupervisorConfig, T0: float) -> float:
+    """Return the gain filter's step per cycle, ``1 - exp(-T0 / tau)`` (1: no filter)."""
+    tau = config.filter_tau
+    return 1.0 - math.exp(-T0 / tau) if tau > 0.0 else 1.0
+
+
 def step_fraction(current: Design, candidate: Design, max_rel_change: float) -> float:
     """
     Return the largest ``alpha`` in (0, 1] keeping the step within ``max_rel_change``.
@@ -311,9 +317,15 @@ class _ModelCycle:
         rule_fn = reference_pole_placement if rule == PP_RULE else RULES[rule]
         return rule_fn(self.model, **targets)   # rule, targets checked in config
 
-    def rate_limit(self, current: Design, candidate: Design, max_rel_change: float):
-        """Return ``(alpha, limited, limited_radius)`` (no limited controller for alpha 1)."""
-        alpha = step_fraction(current, candidate, max_rel_change)
+    def rate_limit(self, current: Design, candidate: Design, max_rel_change: float,
+                   max_fraction: float = 1.0):
+        """
+        Return ``(alpha, limited, limited_radius)`` (no limited controller for alpha 1).
+
+        ``alpha`` is the smaller of the rate limit's fraction and ``max_fraction`` (the
+        gain filter's step).
+        """
+        alpha = min(step_fraction(current, candidate, max_rel_change), max_fraction)
         if alpha < 1.0:
             limited = blend(current, candidate, alpha)
             return alpha, limited, self.radius(limited)
@@ -350,7 +362,8 @@ class _Compiled:
         if config.rule == PP_RULE:
             try:
                 self.setup_ = kernel_setup(structure.na, structure.nb, structure.d, T0,
-                                           config.targets, config.max_rel_change)
+                                           config.targets, config.max_rel_change,
+                                           filter_fraction(config, T0))
             except ValueError:               # raised by the rule, in its place
                 pass
 
@@ -443,10 +456,11 @@ class _CompiledCycle:
         self.candidate = fast.candidate = candidate
         return candidate
 
-    def rate_limit(self, current: Design, candidate: Design, max_rel_change: float):
-        """Return ``(alpha, limited, limited_radius)`` (no limited controller for alpha 1)."""
+    def rate_limit(self, current: Design, candidate: Design, max_rel_change: float,
+                   max_fraction: float = 1.0):
+        """Return ``(alpha, limited, limited_radius)`` as the reference (the kernel's)."""
         if candidate is not self.candidate:
-            alpha = step_fraction(current, candidate, max_rel_change)
+            alpha = min(step_fraction(current, candidate, max_rel_change), max_fraction)
             if alpha < 1.0:
                 limited = blend(current, candidate, alpha)
                 return alpha, limited, self.radius(limited)
@@ -544,8 +558,7 @@ class Supervisor:
         if not isinstance(config, SupervisorConfig):
             raise ValueError(f'config must be a SupervisorConfig, got {config!r}')
         self._config = config
-        tau = config.filter_tau
-        self._filter_fraction = 1.0 - math.exp(-self.T0 / tau) if tau > 0.0 else 1.0
+        self._filter_fraction = filter_fraction(config, self.T0)
 
     def reset(self) -> None:
         """Back to the safe gains and an untrusted model."""
@@ -735,14 +748,12 @@ class Supervisor:
             return self._hold(f'rejected: {c.rule} candidate predicted closed-loop pole '
                               f'radius {cand_radius:.4f} > {c.radius:g}', model, candidate,
                               integrating)
+        # the rate limit, or the gain filter's first-order step towards the candidate when
+        # that is the smaller: the same blend, guarded the same way
         alpha, limited, limited_radius = model.rate_limit(self._current, candidate,
-                                                          c.max_rel_change)
-        how = 'rate-limited'
-        if self._filter_fraction < alpha:
-            # the gain filter: a first-order step towards the candidate, guarded the same way
-            alpha, how = self._filter_fraction, 'filtered'
-            limited = blend(self._current, candidate, alpha)
-            limited_radius = model.radius(limited)
+                                                          c.max_rel_change,
+                                                          self._filter_fraction)
+        how = 'filtered' if alpha == self._filter_fraction < 1.0 else 'rate-limited'
         applied, radius, reason = candidate, cand_radius, 'accepted'
         if alpha < 1.0:
             if limited_radius <= c.radius:
