@@ -424,6 +424,21 @@ def _delta_norms(coef, at, n, m, w, out_at):
 
 
 @inline
+def _lu_substitute(w, ncol, n):
+    """Solve ``L U x = b`` in place in ``w[W_X:W_X + n]`` (b there on entry; L, U in W_M)."""
+    for i in range(n):
+        s = w[W_X + i]
+        for j in range(i):
+            s -= w[W_M + i * ncol + j] * w[W_X + j]
+        w[W_X + i] = s
+    for i in range(n - 1, -1, -1):
+        s = w[W_X + i]
+        for j in range(i + 1, n):
+            s -= w[W_M + i * ncol + j] * w[W_X + j]
+        w[W_X + i] = s / w[W_M + i * ncol + i]
+
+
+@inline
 def _fraction(old, old_at, new, new_at, n, max_rel):
     """Return min(1, max_rel base / change) for one coefficient vector (step_fraction)."""
     base = 0.0
@@ -562,30 +577,17 @@ def _pole_place(w, cfg, cur, out):
     inv_f2 = 0.0
     for c in range(n):
         for i in range(n):
-            s = 1.0 if w[piv + i] == c else 0.0
-            for j in range(i):
-                s -= w[W_M + i * ncol + j] * w[W_X + j]
-            w[W_X + i] = s
+            w[W_X + i] = 1.0 if w[piv + i] == c else 0.0
+        _lu_substitute(w, ncol, n)
         for i in range(n - 1, -1, -1):
-            s = w[W_X + i]
-            for j in range(i + 1, n):
-                s -= w[W_M + i * ncol + j] * w[W_X + j]
-            w[W_X + i] = s / w[W_M + i * ncol + i]
             inv_f2 += w[W_X + i] * w[W_X + i]
     kappa = math.sqrt(n * inv_f2)        # ||M||_F = sqrt(n): unit columns
     out[O_KAPPA] = kappa
     if not kappa <= cfg[C_COND_MAX]:
         return DESIGN_FALLBACK
     for i in range(n):                   # the solution
-        s = w[W_RHS + i]
-        for j in range(i):
-            s -= w[W_M + i * ncol + j] * w[W_X + j]
-        w[W_X + i] = s
-    for i in range(n - 1, -1, -1):
-        s = w[W_X + i]
-        for j in range(i + 1, n):
-            s -= w[W_M + i * ncol + j] * w[W_X + j]
-        w[W_X + i] = s / w[W_M + i * ncol + i]
+        w[W_X + i] = w[W_RHS + i]
+    _lu_substitute(w, ncol, n)
     for i in range(n):
         w[W_X + i] /= w[W_CS + i]
         if not math.isfinite(w[W_X + i]):
