@@ -302,13 +302,19 @@ class Processes:
         self.ros.close()
 
 
+#: Shift of this session's process domains 41..45 to one of eleven slots in 1..55 (below
+#: test_watch's 60..98; the in-process tests' domains have discovery OFF): two suites
+#: running at once on one machine (LOCALHOST discovery) must not share a domain.
+DOMAIN_SHIFT = (os.getpid() % 11) * 5 - 40
+
+
 @pytest.fixture
 def processes(tmp_path):
     """Yield a factory of :class:`Processes` on given domains, all closed afterwards."""
     made = []
 
     def make(domain):
-        made.append(Processes(domain, tmp_path))
+        made.append(Processes(domain + DOMAIN_SHIFT, tmp_path))
         return made[-1]
     try:
         yield make
