@@ -79,9 +79,11 @@ def test_replay_with_the_lockstep_gain_changes_is_bit_identical():
     changes, sent = {}, [miac.design]
 
     def on_cycle(k):
-        assert not miac.waiting_for_model((k + 1) * T_NS)   # its redesign ran in cycle k
-        if miac.design is not sent[0]:   # the design the command of k + 1 uses
-            changes[k + 1] = sent[0] = miac.design
+        # in lockstep the redesign for sample k runs at the start of cycle k: after it, the
+        # design in force is the one the command of k used
+        assert not miac.waiting_for_model((k + 1) * T_NS)   # the estimate it needs is in
+        if miac.design is not sent[0]:
+            changes[k] = sent[0] = miac.design
 
     lock = run_lockstep(rig, ident, miac, N, T_NS,
                         events={CHANGE_K: lambda: rig.stand.set_params(**CHANGE)},
