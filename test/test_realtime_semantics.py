@@ -253,6 +253,9 @@ def test_composed_realtime_layout_adapts_publishes_every_record_and_answers(ros)
         {kv.key: kv.value for kv in s.values} for s in m.status
         if s.name == 'plant: test stand'), 10)
     safe = miac.core.design
+    # adapted once the first estimates are trusted (0.2 s of loop time); the bound is only
+    # for a failure, a loaded machine may first compile the kernels
+    ros.spin_until(lambda: miac.core.source == 'adapted', 60.0)
     ros.spin_for(2.0)
     assert plant.attached.loop.running
     assert miac.core.design is not safe and miac.core.source == 'adapted'
