@@ -19,6 +19,7 @@ from decimal import Decimal, getcontext
 from pathlib import Path
 
 from conftest import SHARED_DATA
+from float_samples import random_doubles
 import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -276,18 +277,9 @@ def _assert_exact(strings, tmp_path):
         assert bad.size == 0, [strings[i] for i in bad[:5]]
 
 
-def _random_doubles(n, seed):
-    rng = np.random.default_rng(seed)
-    bits = rng.integers(0, 2 ** 63 - 1, n, dtype=np.int64).view(np.float64)
-    bits = bits[np.isfinite(bits) & (np.abs(bits) > 2.3e-308)]
-    scaled = rng.standard_normal(n) * 10.0 ** rng.integers(-30, 31, n)
-    signs = np.where(rng.random(bits.size) < 0.5, -1.0, 1.0)
-    return (bits * signs).tolist(), scaled.tolist()
-
-
 @pytest.mark.parametrize('fmt', [repr, '%.17g', '%.17e', '%.6g', '%.12f', '%.25e', '%.3e'])
 def test_arrow_numbers_round_exactly_as_float(fmt, tmp_path):
-    everywhere, typical = _random_doubles(20000, seed=len(str(fmt)))
+    everywhere, typical = random_doubles(20000, seed=len(str(fmt)))
     render = fmt if callable(fmt) else (lambda v: fmt % v)
     _assert_exact([render(v) for v in everywhere + typical], tmp_path)
 

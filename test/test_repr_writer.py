@@ -17,6 +17,7 @@
 import csv
 import io
 
+from float_samples import random_doubles
 import numpy as np
 import pytest
 
@@ -31,17 +32,8 @@ def _csv_writer_bytes(k, values):
     return text.getvalue().encode()
 
 
-def _random_doubles(n, seed):
-    rng = np.random.default_rng(seed)
-    bits = rng.integers(0, 2 ** 63 - 1, n, dtype=np.int64).view(np.float64)
-    bits = bits[np.isfinite(bits) & (np.abs(bits) > 2.3e-308)]
-    scaled = rng.standard_normal(n) * 10.0 ** rng.integers(-30, 31, n)
-    signs = np.where(rng.random(bits.size) < 0.5, -1.0, 1.0)
-    return (bits * signs).tolist(), scaled.tolist()
-
-
 def test_writer_gives_the_bytes_of_csv_writer_with_repr():
-    everywhere, typical = _random_doubles(40000, seed=11)
+    everywhere, typical = random_doubles(40000, seed=11)
     rng = np.random.default_rng(12)
     powers = [s * 2.0 ** e for e in range(-140, 60) for s in (1.0, -1.0)]
     special = [0.0, -0.0, 1.0, 0.1, 0.3, 1e16, 1e15, 9999999999999998.0, 1e-5, 1e-4,
