@@ -51,3 +51,33 @@ def test_sigint_exits_zero_without_a_traceback_or_fatal_line(tmp_path, node, set
     assert proc.returncode == 0, text
     assert 'Traceback' not in text and '[FATAL]' not in text, text
     assert 'Error' not in err, text
+
+
+#: A process whose executor gets a SIGINT in the middle of its constructor, every time.
+_SIGINT_INSIDE_THE_EXECUTOR = """
+import os, signal, sys, time
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from servo_ident.nodes import common
+
+class Interrupted(SingleThreadedExecutor):
+    def __init__(self):
+        super().__init__()
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.5)   # where the signal would land without signals_held
+        print('constructor finished', flush=True)
+
+sys.exit(common.run_nodes([lambda: Node('victim')], None, 'victim', Interrupted))
+"""
+
+
+def test_a_sigint_inside_the_executors_constructor_waits_for_it_to_finish():
+    """The race the test above can meet by chance, made certain: build, then stop quietly."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='OFF',
+               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get('PYTHONPATH', '')]))
+    done = subprocess.run([sys.executable, '-c', _SIGINT_INSIDE_THE_EXECUTOR], env=env,
+                          capture_output=True, text=True, timeout=120)
+    text = done.stdout + done.stderr
+    assert done.returncode == 0, text
+    assert 'constructor finished' in done.stdout, text
+    assert 'Traceback' not in text and 'Exception ignored' not in text, text

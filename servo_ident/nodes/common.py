@@ -21,11 +21,13 @@ and delegate every computation to the ROS-free algorithm packages.
 """
 
 import argparse
+from contextlib import contextmanager
 from dataclasses import dataclass
 import gc
 import math
+import signal
 import sys
-from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Optional, Sequence
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -290,10 +292,12 @@ def run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Sequen
 
 def _run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Sequence[str]],
                prog: str, executor_factory: Optional[Callable[[], Executor]]) -> int:
-    rclpy.init(args=args)
     nodes: list = []
     executor = None
     try:
+        with signals_held():   # no Ctrl-C can shut the context down inside a constructor
+            rclpy.init(args=args)
+            executor = (executor_factory or SingleThreadedExecutor)()
         where = ''
         try:
             for node_class in node_classes:
@@ -311,7 +315,6 @@ def _run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Seque
                 return 0
             print(f'{prog}: error: {where}{one_line(exc)}', file=sys.stderr)
             return 2
-        executor = (executor_factory or SingleThreadedExecutor)()
         for node in nodes:
             executor.add_node(node)
         freeze_start_up_objects()
@@ -322,8 +325,9 @@ def _run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Seque
     except Exception:
         # Ctrl-C / SIGTERM seen wrapped (numba's JIT during start-up) or as the RCLError
         # ('context is not valid') of a wait set built on a context that SIGINT has just
-        # shut down (rclpy's executors check the context, then build the wait set)
-        if not rclpy.ok():
+        # shut down (rclpy's executors check the context, then build the wait set); an
+        # init that failed (no executor yet) is an error
+        if executor is not None and not rclpy.ok():
             return 0
         raise
     finally:
@@ -331,6 +335,30 @@ def _run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Seque
         _quietly(lambda: destroy(*nodes))
         if rclpy.ok():
             rclpy.shutdown()
+
+
+@contextmanager
+def signals_held() -> Iterator[None]:
+    """
+    Hold SIGINT and SIGTERM back while the block runs; one that came is delivered after.
+
+    rclpy's signal handler shuts the context down, and an executor being built on a
+    context that goes down mid-way is left half made: its ``__del__`` then prints a
+    traceback (a Ctrl-C right after start-up met this). Blocking the signals in this
+    thread before ``rclpy.init()`` also blocks them in every thread the middleware starts
+    meanwhile (threads inherit the mask), so no handler runs until the block ends; the
+    signal then lands on a whole executor, as a KeyboardInterrupt after the block.
+    Where ``pthread_sigmask`` does not exist the block runs as it is.
+    """
+    if not hasattr(signal, 'pthread_sigmask'):
+        yield
+        return
+    held = {signal.SIGINT, signal.SIGTERM}
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
 def _quietly(call: Optional[Callable[[], Any]]) -> None:
