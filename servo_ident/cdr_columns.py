@@ -121,10 +121,24 @@ def extract(raws: List[bytes], msgtype: str,
     lengths = set(map(len, raws))
     if len(lengths) != 1:
         return None
-    length = lengths.pop()
-    rows = np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), length)
+    rows = np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), lengths.pop())
+    return extract_rows(rows, msgtype, fieldpath)
+
+
+def extract_rows(rows: np.ndarray, msgtype: str,
+                 fieldpath: str) -> Optional[Tuple[Optional[np.ndarray], np.ndarray]]:
+    """
+    Return what :func:`extract` returns, for messages given as the rows of a byte array.
+
+    ``rows``: ``uint8``, shape ``(messages, length)``, one serialised message per row
+    (e.g. :func:`servo_ident.bag_sqlite.topic_rows`).
+    """
+    if rows.ndim != 2 or not rows.shape[0]:
+        return None
+    length = rows.shape[1]
+    first = rows[0].tobytes()
     if msgtype == 'std_msgs/msg/Float64':
-        if fieldpath != 'data' or length != 12 or raws[0][:2] != _CDR_LE:
+        if fieldpath != 'data' or length != 12 or first[:2] != _CDR_LE:
             return None
         if not _same_layout(rows, [(4, 12)]):
             return None
@@ -132,7 +146,7 @@ def extract(raws: List[bytes], msgtype: str,
     if msgtype != 'sensor_msgs/msg/JointState':
         return None
     match = _ARRAY_FIELD.match(fieldpath)
-    layout = joint_state_layout(raws[0])
+    layout = joint_state_layout(first)
     if match is None or layout is None:
         return None
     offset, count = layout['arrays'][match.group(1)]

@@ -349,8 +349,9 @@ def load_bag(path: str | Path, u: str, y: str, fast: bool = True) -> SampleRecor
     surplus of the longer topic is counted as unmatched.
 
     ``fast`` (default) reads the fields of all messages of a topic at once when they share
-    one layout (:mod:`servo_ident.cdr_columns`); otherwise, and with ``fast=False``, every
-    message is deserialised. Both give the same record and the same messages.
+    one layout (:mod:`servo_ident.cdr_columns`), for two stamped topics of an uncompressed
+    sqlite3 bag straight from its database (:mod:`servo_ident.bag_sqlite`); otherwise, and
+    with ``fast=False``, every message is deserialised. All give the same record.
     """
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.typesys import get_typestore, Stores
@@ -363,6 +364,10 @@ def load_bag(path: str | Path, u: str, y: str, fast: bool = True) -> SampleRecor
                          f'(no metadata.yaml)')
     u_topic, u_field = parse_topic_spec(u)
     y_topic, y_field = parse_topic_spec(y)
+    if fast:
+        record = _load_sqlite_stamped(p, (u_topic, u_field), (y_topic, y_field))
+        if record is not None:
+            return record
     typestore = get_typestore(Stores.ROS2_JAZZY)
     try:
         with AnyReader([p], default_typestore=typestore) as reader:
@@ -408,6 +413,39 @@ def load_bag(path: str | Path, u: str, y: str, fast: bool = True) -> SampleRecor
     note = 'paired by logging order (a topic without header.stamp)'
     return _record(None, u_values[:n], y_values[:n], u_values.size + y_values.size - 2 * n,
                    source, u_name, y_name, (note,))
+
+
+def _load_sqlite_stamped(p: Path, u_spec: tuple, y_spec: tuple) -> Optional[SampleRecord]:
+    """
+    Return the record of two stamped topics read from the sqlite3 database at once, or None.
+
+    Taken only where the order of the rows cannot matter: both topics carry
+    ``header.stamp``, no stamp repeats within a topic (pairing by equal stamps is then the
+    same in any order), every value is finite and every message of a topic has one layout.
+    Anything else (None) goes to the reader, which also names what is wrong.
+    """
+    from servo_ident import bag_sqlite, cdr_columns
+    (u_topic, u_field), (y_topic, y_field) = u_spec, y_spec
+    if u_topic == y_topic:
+        return None
+    rows = bag_sqlite.topic_rows(p, (u_topic, y_topic))
+    if rows is None:
+        return None
+    columns = []
+    names = []
+    for topic, fieldpath in ((u_topic, u_field), (y_topic, y_field)):
+        msgtype, block = rows[topic]
+        fieldpath = fieldpath or DEFAULT_FIELDS.get(msgtype)
+        if fieldpath is None:
+            return None
+        column = cdr_columns.extract_rows(block, msgtype, fieldpath)
+        if column is None or column[0] is None or not np.isfinite(column[1]).all() or \
+                not np.diff(np.sort(column[0])).all():      # a repeated stamp
+            return None
+        columns.append(column)
+        names.append(f'{topic}:{fieldpath}')
+    (u_stamps, u_values), (y_stamps, y_values) = columns
+    return _pair_by_stamp(u_stamps, u_values, y_stamps, y_values, str(p), *names)
 
 
 def _columns(raws: dict, topics, *specs) -> Optional[tuple]:

@@ -466,3 +466,86 @@ def test_bag_with_a_nan_is_reported_by_message_not_read_fast(tmp_path, storage):
     with pytest.raises(ValueError, match=r"topic '/servo/applied_command' message 12: "
                                          r'non-finite value nan'):
         load_bag(bag, U_TOPIC, Y_TOPIC)
+
+
+# ------------------------------------------------------------------- rosbag2, sqlite3 database
+# Oracle: the message-by-message reader again; the database path must not change a bit.
+
+def _refuse_reader(monkeypatch):
+    import rosbags.highlevel
+
+    def refuse(*args, **kwargs):
+        raise AssertionError('the bag reader was used')
+    monkeypatch.setattr(rosbags.highlevel, 'AnyReader', refuse)
+
+
+@pytest.mark.parametrize('options', [{}, {'shuffle_seed': 3, 'skip_u': {17}, 'skip_y': {40}},
+                                     {'shuffle_seed': 8, 'command': 'u'}])
+def test_sqlite_database_path_equals_message_by_message(tmp_path, monkeypatch, options):
+    u, y = _signals(80, seed=7)
+    options = dict(options)
+    if options.get('command') == 'u':
+        options['command'] = u * 3.0
+    bag = write_bag(tmp_path / 'bag', u, y, storage='sqlite3', **options)
+    slow = {path: load_bag(path, U_TOPIC, Y_TOPIC, fast=False)
+            for path in (bag, _storage_file(bag))}
+    _refuse_reader(monkeypatch)
+    for path, expected in slow.items():
+        _same_record(load_bag(path, U_TOPIC, Y_TOPIC), expected)
+    got = load_bag(bag, f'{U_TOPIC}:position[-1]', f'{Y_TOPIC}:effort[0]')
+    skipped = set(options.get('skip_u', ())) | set(options.get('skip_y', ()))
+    keep = [i for i in range(80) if i not in skipped]
+    np.testing.assert_array_equal(got.u, u[keep])
+    np.testing.assert_array_equal(got.y, -y[keep])
+
+
+def _write_raw(path, messages):
+    """Write ``[(topic, log_ns, msg)]`` JointState messages as a sqlite3 bag."""
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    msgtype = 'sensor_msgs/msg/JointState'
+    with Writer(path, version=9, storage_plugin=STORAGES['sqlite3']) as writer:
+        conns = {}
+        for topic, log_ns, msg in messages:
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
+            writer.write(conns[topic], log_ns, ts.serialize_cdr(msg, msgtype))
+    return path
+
+
+def _joint(ts, i, value, name='valve'):
+    js, header = ts.types['sensor_msgs/msg/JointState'], ts.types['std_msgs/msg/Header']
+    time = ts.types['builtin_interfaces/msg/Time']
+    return js(header=header(stamp=time(sec=100, nanosec=i * PERIOD_NS), frame_id=''),
+              name=[name], position=np.array([value]), velocity=np.array([], dtype=float),
+              effort=np.array([], dtype=float))
+
+
+def test_sqlite_database_path_leaves_repeats_and_odd_layouts_to_the_reader(tmp_path):
+    from servo_ident import bag_sqlite
+    from servo_ident.data_io import _load_sqlite_stamped
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    # a repeated u stamp, written after its repeat's log time: the first logged one counts
+    msgs = [(Y_TOPIC, 10 * i + 2, _joint(ts, i, 2.0 * i, 'piston')) for i in range(6)]
+    msgs += [(U_TOPIC, 10 * i + 1, _joint(ts, i, float(i))) for i in range(6)]
+    msgs += [(U_TOPIC, 30, _joint(ts, 3, 99.0))]
+    bag = _write_raw(tmp_path / 'repeat', msgs)
+    specs = ((U_TOPIC, None), (Y_TOPIC, None))
+    assert _load_sqlite_stamped(bag, *specs) is None
+    _same_record(load_bag(bag, U_TOPIC, Y_TOPIC), load_bag(bag, U_TOPIC, Y_TOPIC, fast=False))
+    # names of two lengths on one topic: the messages differ in length
+    msgs = [(U_TOPIC, i, _joint(ts, i, 1.0, 'v' * (1 + 4 * (i % 2)))) for i in range(4)]
+    msgs += [(Y_TOPIC, 10 + i, _joint(ts, i, 1.0, 'piston')) for i in range(4)]
+    bag = _write_raw(tmp_path / 'lengths', msgs)
+    assert bag_sqlite.topic_rows(bag, (U_TOPIC, Y_TOPIC)) is None
+    assert bag_sqlite.topic_rows(bag, (Y_TOPIC, '/servo/nothing')) is None
+    rows = bag_sqlite.topic_rows(bag, (Y_TOPIC,))
+    assert rows[Y_TOPIC][0] == 'sensor_msgs/msg/JointState' and rows[Y_TOPIC][1].shape[0] == 4
+    # compressed, mcap and missing storages are not read from the database
+    meta = bag / 'metadata.yaml'
+    meta.write_text(meta.read_text().replace("compression_mode: ''",
+                                             'compression_mode: message'))
+    assert bag_sqlite.storage_files(bag) is None
+    mcap = write_bag(tmp_path / 'mcap', *_signals(5), storage='mcap')
+    assert bag_sqlite.storage_files(mcap) is None
+    assert bag_sqlite.storage_files(_storage_file(mcap)) is None
+    assert bag_sqlite.storage_files(tmp_path / 'nothing') is None

@@ -1,0 +1,124 @@
+# Copyright 2026 servo_ident developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The messages of one topic of a rosbag2 sqlite3 storage as one block of byte rows.
+
+A rosbag2 ``.db3`` file keeps every message as a row ``(id, topic_id, timestamp, data)`` of
+its ``messages`` table. Iterating the rows one by one from Python (what a bag reader does)
+costs about 2 us per message. When all messages of a topic have one length, as a
+publisher's fixed-layout messages do, SQLite can hand the whole topic over at once:
+``group_concat(data, '')`` concatenates the blobs in C, and the result is an
+``(n, length)`` array of bytes for :mod:`servo_ident.cdr_columns`. The rows come in the
+order the table stores them (the order they were written), which is not always log-time
+order; :func:`topic_rows` therefore suits readers that pair by the messages' own stamps.
+
+Anything this path does not handle - another storage plugin, compression, a missing topic,
+messages of unequal length, a file that is not a rosbag2 database - gives None, and the
+caller reads the bag the ordinary way.
+"""
+
+from pathlib import Path
+import sqlite3
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+_TOPIC_QUERY = ('SELECT count(*), min(length(data)), max(length(data)), '
+                "group_concat(data, '') FROM messages WHERE topic_id = ?")
+
+
+def storage_files(path: Path) -> Optional[List[Path]]:
+    """
+    Return the uncompressed sqlite3 storage files of the bag at ``path``, in order, or None.
+
+    ``path`` is a bag directory (its ``metadata.yaml`` names the storage plugin, the
+    compression and the files) or one ``.db3`` file.
+    """
+    if path.is_file():
+        return [path] if path.suffix == '.db3' else None
+    try:
+        import yaml
+        with open(path / 'metadata.yaml') as stream:
+            info = (yaml.safe_load(stream) or {})['rosbag2_bagfile_information']
+    except (OSError, KeyError, TypeError, ValueError, ImportError):
+        return None
+    if info.get('storage_identifier') != 'sqlite3' or info.get('compression_format') or \
+            info.get('compression_mode'):
+        return None
+    files = [path / name for name in info.get('relative_file_paths') or []]
+    return files if files and all(f.suffix == '.db3' and f.is_file() for f in files) else None
+
+
+def topic_rows(path: Path,
+               topics: Sequence[str]) -> Optional[Dict[str, Tuple[str, np.ndarray]]]:
+    """
+    Return ``{topic: (msgtype, rows)}``: every message of each topic as a row of bytes.
+
+    ``rows`` is a ``uint8`` array of shape ``(messages, length)``, the files of a split bag
+    one after the other, each in its table's order. None when any topic is missing, has
+    no messages or messages of more than one length, or the bag is not one this path reads
+    (module docstring).
+    """
+    files = storage_files(path)
+    if files is None:
+        return None
+    parts: Dict[str, List[np.ndarray]] = {t: [] for t in topics}
+    types: Dict[str, str] = {}
+    for file in files:
+        try:
+            found = _file_rows(file, topics, types)
+        except sqlite3.Error:
+            return None
+        if found is None:
+            return None
+        for topic, rows in found.items():
+            parts[topic].append(rows)
+    out = {}
+    for topic in topics:
+        blocks = [b for b in parts[topic] if b.shape[0]]
+        if not blocks or len({b.shape[1] for b in blocks}) != 1:
+            return None
+        out[topic] = (types[topic], blocks[0] if len(blocks) == 1 else np.concatenate(blocks))
+    return out
+
+
+def _file_rows(file: Path, topics: Sequence[str],
+               types: Dict[str, str]) -> Optional[Dict[str, np.ndarray]]:
+    """Return one storage file's rows of each topic (empty arrays for none), or None."""
+    db = sqlite3.connect(f'{file.resolve().as_uri()}?mode=ro', uri=True)
+    try:
+        db.text_factory = bytes           # group_concat returns TEXT: keep the raw bytes
+        ids = {}
+        for topic_id, name, msgtype in db.execute('SELECT id, name, type FROM topics'):
+            name, msgtype = name.decode(), msgtype.decode()
+            if name in topics:
+                if types.setdefault(name, msgtype) != msgtype:
+                    return None
+                ids[name] = topic_id
+        out = {}
+        for topic in topics:
+            if topic not in ids:
+                out[topic] = np.zeros((0, 0), dtype=np.uint8)
+                continue
+            count, shortest, longest, blob = db.execute(_TOPIC_QUERY, (ids[topic],)).fetchone()
+            if not count:
+                out[topic] = np.zeros((0, 0), dtype=np.uint8)
+                continue
+            if shortest != longest or not shortest or len(blob) != count * shortest:
+                return None
+            out[topic] = np.frombuffer(blob, dtype=np.uint8).reshape(count, shortest)
+        return out
+    finally:
+        db.close()
