@@ -81,3 +81,33 @@ def test_a_sigint_inside_the_executors_constructor_waits_for_it_to_finish():
     assert done.returncode == 0, text
     assert 'constructor finished' in done.stdout, text
     assert 'Traceback' not in text and 'Exception ignored' not in text, text
+
+
+#: A process whose spin meets a Ctrl-C that comes out of a C++ call as a RuntimeError.
+_SIGINT_AS_A_RUNTIME_ERROR = """
+import os, signal, sys, time
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from servo_ident.nodes import common
+
+class Converted(SingleThreadedExecutor):
+    def spin(self):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5.0)
+        except KeyboardInterrupt:   # what pybind11 made of it inside take_message
+            raise RuntimeError('Unable to convert call argument to Python object') from None
+
+sys.exit(common.run_nodes([lambda: Node('victim')], None, 'victim', Converted))
+"""
+
+
+def test_a_sigint_turned_into_another_exception_inside_the_spin_is_still_a_clean_stop():
+    """Seen in CI: a KeyboardInterrupt inside rclpy's C++ take came out as RuntimeError."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='OFF',
+               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get('PYTHONPATH', '')]))
+    done = subprocess.run([sys.executable, '-c', _SIGINT_AS_A_RUNTIME_ERROR], env=env,
+                          capture_output=True, text=True, timeout=120)
+    text = done.stdout + done.stderr
+    assert done.returncode == 0, text
+    assert 'Traceback' not in text, text

@@ -27,6 +27,7 @@ import gc
 import math
 import signal
 import sys
+import threading
 from typing import Any, Callable, Iterable, Iterator, Mapping, Optional, Sequence
 
 from builtin_interfaces.msg import Time
@@ -294,6 +295,7 @@ def _run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Seque
                prog: str, executor_factory: Optional[Callable[[], Executor]]) -> int:
     nodes: list = []
     executor = None
+    remember_interrupts()
     try:
         with signals_held():   # no Ctrl-C can shut the context down inside a constructor
             rclpy.init(args=args)
@@ -325,9 +327,11 @@ def _run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Seque
     except Exception:
         # Ctrl-C / SIGTERM seen wrapped (numba's JIT during start-up) or as the RCLError
         # ('context is not valid') of a wait set built on a context that SIGINT has just
-        # shut down (rclpy's executors check the context, then build the wait set); an
-        # init that failed (no executor yet) is an error
-        if executor is not None and not rclpy.ok():
+        # shut down (rclpy's executors check the context, then build the wait set), or the
+        # pybind11 RuntimeError a KeyboardInterrupt becomes inside a C++ call (rclpy shuts the
+        # context down from its own thread, a moment later); an init that failed (no
+        # executor yet) is an error
+        if executor is not None and (not rclpy.ok() or INTERRUPTED.is_set()):
             return 0
         raise
     finally:
@@ -335,6 +339,29 @@ def _run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Seque
         _quietly(lambda: destroy(*nodes))
         if rclpy.ok():
             rclpy.shutdown()
+
+
+INTERRUPTED = threading.Event()
+"""Set by the first Ctrl-C of this process once :func:`remember_interrupts` ran."""
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    INTERRUPTED.set()
+    raise KeyboardInterrupt
+
+
+def remember_interrupts() -> None:
+    """
+    Make Ctrl-C raise KeyboardInterrupt as usual and also set :data:`INTERRUPTED`.
+
+    Called before ``rclpy.init()``, whose handler chains to this one. A KeyboardInterrupt
+    that lands inside one of rclpy's C++ calls can come out as another exception (pybind11:
+    "Unable to convert call argument"), while rclpy shuts the context down from a thread
+    of its own a little later; the flag tells such an exception from a real error. Only in
+    the main thread (the only one where Python runs signal handlers).
+    """
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _interrupt)
 
 
 @contextmanager
