@@ -36,15 +36,27 @@ READY = {
 }
 
 
+def _env() -> dict:
+    """Return the environment: this tree first on the path, no discovery beyond the process."""
+    return dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='OFF',
+                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get('PYTHONPATH', '')]))
+
+
+def _run_script(script: str) -> subprocess.CompletedProcess:
+    """Run ``script`` in a fresh Python; the result's ``text`` is stdout + stderr."""
+    done = subprocess.run([sys.executable, '-c', script], env=_env(), capture_output=True,
+                          text=True, timeout=120)
+    done.text = done.stdout + done.stderr
+    return done
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize('settle', [0.0, 1.5])
 @pytest.mark.parametrize('node', sorted(READY))
 def test_sigint_exits_zero_without_a_traceback_or_fatal_line(tmp_path, node, settle):
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='OFF',
-               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get('PYTHONPATH', '')]))
     proc = subprocess.Popen([sys.executable, '-m', f'servo_ident.nodes.{node}'],
                             stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                            env=env, cwd=str(tmp_path))
+                            env=_env(), cwd=str(tmp_path))
     out, err = interrupt_when_ready(proc, proc.stderr, lambda line: READY[node] in line,
                                     settle=settle, timeout=120.0)
     text = out + err
@@ -73,14 +85,10 @@ sys.exit(common.run_nodes([lambda: Node('victim')], None, 'victim', Interrupted)
 
 def test_a_sigint_inside_the_executors_constructor_waits_for_it_to_finish():
     """The race the test above can meet by chance, made certain: build, then stop quietly."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='OFF',
-               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get('PYTHONPATH', '')]))
-    done = subprocess.run([sys.executable, '-c', _SIGINT_INSIDE_THE_EXECUTOR], env=env,
-                          capture_output=True, text=True, timeout=120)
-    text = done.stdout + done.stderr
-    assert done.returncode == 0, text
-    assert 'constructor finished' in done.stdout, text
-    assert 'Traceback' not in text and 'Exception ignored' not in text, text
+    done = _run_script(_SIGINT_INSIDE_THE_EXECUTOR)
+    assert done.returncode == 0, done.text
+    assert 'constructor finished' in done.stdout, done.text
+    assert 'Traceback' not in done.text and 'Exception ignored' not in done.text, done.text
 
 
 #: A process whose spin meets a Ctrl-C that comes out of a C++ call as a RuntimeError.
@@ -104,10 +112,6 @@ sys.exit(common.run_nodes([lambda: Node('victim')], None, 'victim', Converted))
 
 def test_a_sigint_turned_into_another_exception_inside_the_spin_is_still_a_clean_stop():
     """Seen in CI: a KeyboardInterrupt inside rclpy's C++ take came out as RuntimeError."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='OFF',
-               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get('PYTHONPATH', '')]))
-    done = subprocess.run([sys.executable, '-c', _SIGINT_AS_A_RUNTIME_ERROR], env=env,
-                          capture_output=True, text=True, timeout=120)
-    text = done.stdout + done.stderr
-    assert done.returncode == 0, text
-    assert 'Traceback' not in text, text
+    done = _run_script(_SIGINT_AS_A_RUNTIME_ERROR)
+    assert done.returncode == 0, done.text
+    assert 'Traceback' not in done.text, done.text

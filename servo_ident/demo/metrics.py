@@ -80,8 +80,20 @@ GAIN_SETTLE = 2.0
 SETTLE_WINDOW, SETTLE_TOLERANCE = 1.0, 1.2
 
 
-def _cv(x: np.ndarray) -> float:
+def coefficient_of_variation(x: np.ndarray) -> float:
+    """Return std / mean of ``x`` (nan when empty)."""
     return float(np.std(x) / np.mean(x)) if len(x) else math.nan
+
+
+def gain_windows(change_time: float, duration: float) -> Dict[str, tuple]:
+    """
+    Return the windows ``[t0, t1)`` [s] of the gain figures: ``before`` and ``after``.
+
+    ``[GAIN_SETTLE, change)`` and ``[change + GAIN_SETTLE, duration)``; without a finite
+    change time, the change is taken at half the run.
+    """
+    tc = change_time if math.isfinite(change_time) else duration / 2.0
+    return {'before': (GAIN_SETTLE, tc), 'after': (tc + GAIN_SETTLE, duration)}
 
 
 def gain_smoothness(trace: Trace, change_time: float, duration: float) -> Dict[str, Any]:
@@ -99,11 +111,13 @@ def gain_smoothness(trace: Trace, change_time: float, duration: float) -> Dict[s
     t = trace.column('time')
     kp = trace.column('kp')
     e = trace.column('error')
-    tc = change_time if math.isfinite(change_time) else duration / 2.0
-    before = (t >= GAIN_SETTLE) & (t < tc)
-    after = t >= tc + GAIN_SETTLE
+    windows = gain_windows(change_time, duration)
+    tc = windows['before'][1]
+    before = (t >= windows['before'][0]) & (t < tc)
+    after = t >= windows['after'][0]
     rel = np.diff(kp) / kp[:-1] if len(kp) > 1 else np.empty(0)
-    out = {'kp_cv_before': _cv(kp[before]), 'kp_cv_after': _cv(kp[after]),
+    out = {'kp_cv_before': coefficient_of_variation(kp[before]),
+           'kp_cv_after': coefficient_of_variation(kp[after]),
            'kp_step_rms_before': _rms(rel[before[1:]]),
            'kp_step_rms_after': _rms(rel[after[1:]]),
            'settle_time_after': math.nan,

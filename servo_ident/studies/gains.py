@@ -39,7 +39,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
-from servo_ident.demo.metrics import GAIN_SETTLE
+from servo_ident.demo.metrics import coefficient_of_variation as cv, gain_windows
 from servo_ident.estimation.regressor import ArxStructure
 
 STEP = 20
@@ -77,12 +77,6 @@ def slow_pole(theta: Sequence[float], structure: ArxStructure) -> float:
     return float(np.abs(roots).max()) if roots.size else 0.0
 
 
-def cv(x: Sequence[float]) -> float:
-    """Return std / |mean| of ``x`` (nan when empty)."""
-    x = np.asarray(x, dtype=float)
-    return float(np.std(x) / abs(np.mean(x))) if x.size else float('nan')
-
-
 def kp_of(theta: Sequence[float], miac_cfg: Mapping[str, Any]) -> Optional[float]:
     """Return the MIAC rule's kp for the model ``theta`` (None if the rule refuses it)."""
     from servo_ident.loop.miac import model_design
@@ -105,10 +99,8 @@ def spread(thetas: np.ndarray, structure: ArxStructure, T0: float,
 
 
 def _phase_slices(times: np.ndarray, change_time: float, duration: float) -> Dict[str, slice]:
-    windows = {'before': (GAIN_SETTLE, change_time),
-               'after': (change_time + GAIN_SETTLE, duration)}
     return {phase: slice(int(np.searchsorted(times, t0)), int(np.searchsorted(times, t1)))
-            for phase, (t0, t1) in windows.items()}
+            for phase, (t0, t1) in gain_windows(change_time, duration).items()}
 
 
 def replay_spread(u: np.ndarray, y: np.ndarray, times: np.ndarray, structure: ArxStructure,
