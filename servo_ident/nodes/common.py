@@ -342,7 +342,7 @@ def _run_nodes(node_classes: Sequence[Callable[..., Node]], args: Optional[Seque
 
 
 INTERRUPTED = threading.Event()
-"""Set by the first Ctrl-C of this process once :func:`remember_interrupts` ran."""
+"""Set by a Ctrl-C since the last :func:`remember_interrupts` (the start of a run)."""
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -352,7 +352,7 @@ def _interrupt(signum: int, frame: Any) -> None:
 
 def remember_interrupts() -> None:
     """
-    Make Ctrl-C raise KeyboardInterrupt as usual and also set :data:`INTERRUPTED`.
+    Clear :data:`INTERRUPTED`; make Ctrl-C raise KeyboardInterrupt as usual and also set it.
 
     Called before ``rclpy.init()``, whose handler chains to this one. A KeyboardInterrupt
     that lands inside one of rclpy's C++ calls can come out as another exception (pybind11:
@@ -360,6 +360,7 @@ def remember_interrupts() -> None:
     of its own a little later; the flag tells such an exception from a real error. Only in
     the main thread (the only one where Python runs signal handlers).
     """
+    INTERRUPTED.clear()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, _interrupt)
 
