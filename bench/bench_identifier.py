@@ -39,7 +39,6 @@ Each mode runs with rclpy's SingleThreadedExecutor (``single``) and its EventsEx
 
 import argparse
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -55,6 +54,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from scipy.signal import lfilter
 from sensor_msgs.msg import JointState
 
+from servo_ident.demo.runners import stop_processes
 from servo_ident.estimation import ArxStructure, make_estimator
 from servo_ident.nodes import common
 from servo_ident.nodes.identifier import Identifier
@@ -284,12 +284,7 @@ def bench_two_processes(n: int, overrides: dict, executor: str, chunk: int = 1) 
         executor.shutdown()
         probe.destroy_node()
         context.try_shutdown()
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_processes([proc], timeout=10.0)
     return stats(lat, n - 50, total)
 
 

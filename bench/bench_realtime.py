@@ -53,7 +53,6 @@ import math
 import os
 from pathlib import Path
 import re
-import signal
 import subprocess
 import sys
 import threading
@@ -222,6 +221,7 @@ def cyclictest(period_us: int, seconds: float, out: dict) -> None:
 def run(layout: str, seconds: float, rate: Optional[float], domain: int,
         log_dir: Path) -> List[dict]:
     """Run ``layout`` once beside cyclictest; return its row and the cyclictest row."""
+    from servo_ident.demo.runners import stop_processes
     hz = layout_rate(layout, rate)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                PYTHONUNBUFFERED='1')
@@ -256,15 +256,7 @@ def run(layout: str, seconds: float, rate: Optional[float], domain: int,
     finally:
         if diag is not None:
             diag.close()
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs.values():
-            try:
-                p.wait(timeout=20.0)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_processes(procs.values(), timeout=20.0)
     plant_log = logs['compose' if layout == 'composed' else 'plant'].read_text()
     summary = {}
     for line in plant_log.splitlines():

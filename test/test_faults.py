@@ -42,6 +42,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosutil import RosHarness
 from sensor_msgs.msg import JointState
 
+from servo_ident.demo.runners import stop_processes
 from servo_ident.estimation import ArxStructure, make_estimator
 from servo_ident.nodes import common
 from servo_ident.plant import dac_output
@@ -290,15 +291,7 @@ class Processes:
         return self.ros.spin_until(done, timeout)
 
     def close(self) -> None:
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        for proc in self.procs.values():
-            try:
-                proc.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_processes(self.procs.values(), timeout=10.0)
         self.ros.close()
 
 

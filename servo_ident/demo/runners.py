@@ -21,7 +21,7 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Any, Callable, Dict, Mapping, Optional
+from typing import Any, Callable, Dict, Iterable, Mapping, Optional
 
 from servo_ident.demo.record import Recorder, Trace
 from servo_ident.demo.scenarios import (CHANGE_RESEND_SECONDS, DemoError, NODE_NAMES,
@@ -317,20 +317,30 @@ def run_processes(label: str, params_file: os.PathLike, duration: float, change_
         bar.close(len(recorder.rows))
         return recorder.trace(label, change_time if change else math.nan, duration)
     finally:
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        for proc in procs.values():
-            try:
-                proc.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_processes(procs.values(), timeout=10.0)
         for f in logs.values():
             f.close()
         executor.shutdown()
         node.destroy_node()
         context.try_shutdown()
+
+
+def stop_processes(procs: Iterable[subprocess.Popen], timeout: float) -> None:
+    """
+    Ctrl-C every process still running, then wait for each; kill one that outlives ``timeout``.
+
+    All get their SIGINT first, so they shut down side by side rather than one by one.
+    """
+    procs = list(procs)
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+    for proc in procs:
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 def node_config(params_file: os.PathLike, node: str,
